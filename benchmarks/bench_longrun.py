@@ -80,8 +80,8 @@ def _alive_by_file(before: tracemalloc.Snapshot, after: tracemalloc.Snapshot) ->
 
 def retention_per_tick(ticks: int = 3000) -> dict[str, Any]:
     """Bytes kept alive per tick by an in-process lockstep run (controller loop + plant model), tracemalloc."""
-    from cli.harness import simulate
-    from service.options import ControllerOptions
+    from snpid.cli.harness import simulate
+    from snpid.service.options import ControllerOptions
 
     opts = ControllerOptions(scenario="sinusoid", controller="ekf-snpid", mode="inprocess", duration=ticks * 0.05)
     simulate(ControllerOptions(scenario="sinusoid", controller="ekf-snpid", mode="inprocess", duration=1.0), keep_records=False)  # warm imports/caches
@@ -97,11 +97,11 @@ def retention_per_tick(ticks: int = 3000) -> dict[str, Any]:
 
 def node_retention(duration: float) -> dict[str, Any]:
     """Bytes kept alive per tick by the real-time controller node (in this process, tracemalloc) against a plant process."""
-    from cli.common import free_port
-    from cli.launch import Child, plant_argv
-    from plant_sim.node import PlantOptions
-    from service.node import ControllerNode
-    from service.options import ControllerOptions
+    from snpid.cli.common import free_port
+    from snpid.cli.launch import Child, plant_argv
+    from snpid.plant_sim.node import PlantOptions
+    from snpid.service.node import ControllerNode
+    from snpid.service.options import ControllerOptions
 
     port = free_port()
     plant = Child("plant", plant_argv(PlantOptions(mode="realtime", log_level="warning"), port), stderr=subprocess.DEVNULL)
@@ -143,11 +143,11 @@ def run(quick: bool = False, log=print, workdir: Path | None = None) -> dict[str
     env = child_env()
     import psutil
 
-    from cli.common import free_port
-    from cli.launch import Child, controller_argv, plant_argv
-    from plant_sim.latency import LatencyModel
-    from plant_sim.node import PlantOptions
-    from service.options import ControllerOptions
+    from snpid.cli.common import free_port
+    from snpid.cli.launch import Child, controller_argv, plant_argv
+    from snpid.plant_sim.latency import LatencyModel
+    from snpid.plant_sim.node import PlantOptions
+    from snpid.service.options import ControllerOptions
 
     log(f"  long phase: {len(KINDS) * len(RATES)} loop processes + plant + controller for {duration:g} s (concurrently)")
     loops: list[tuple[str, float, Path, subprocess.Popen]] = []

@@ -1,4 +1,4 @@
-"""In-process simulation throughput (``cli.harness.simulate``) and the vectorised batch path (``service.batch``).
+"""In-process simulation throughput (``snpid.cli.harness.simulate``) and the vectorised batch path (``snpid.service.batch``).
 
 Scalar: ticks per second of one full in-process run (controller loop + plant
 model + lockstep schedule), records off, for each controller; an axis-step is
@@ -18,11 +18,11 @@ import time
 from typing import Any
 
 from benchmarks.common import summary
-from cli.harness import simulate
-from service.batch import prepare_batch, run_batch
-from service.controllers import CONTROLLERS
-from service.options import ControllerOptions
-from service.scenarios import get_scenario
+from snpid.cli.harness import simulate
+from snpid.service.batch import prepare_batch, run_batch
+from snpid.service.controllers import CONTROLLERS
+from snpid.service.options import ControllerOptions
+from snpid.service.scenarios import get_scenario
 
 SCENARIO = "sinusoid"
 

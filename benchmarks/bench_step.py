@@ -4,7 +4,7 @@ Candidates per axis: the five registry controllers, ``simple_pid.PID`` set up
 for the same discrete PID law as ``pid``, and a straightforward numpy EKF-SNPID
 (3x3 arrays, written below). Per 3-axis tick: the same, three axes in a row;
 then the full control tick ``ControlLoop.tick`` (errors, three controllers,
-J(theta), the tick record) plus ``protocol.messages.encode`` of the command, and
+J(theta), the tick record) plus ``snpid.protocol.messages.encode`` of the command, and
 that plus decoding the odometry (what the controller node does per tick).
 
 Inputs are the errors and odometry of a real closed-loop run (EKF-SNPID on the
@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 
 from benchmarks.common import side_by_side
-from cli.harness import plant_options_for
-from plant_sim.node import build_plant
-from protocol.messages import StepRequest, WheelCommand, decode_odometry, encode
-from service.controllers import CONTROLLERS, make_axis_controller, make_controllers
-from service.options import ControllerOptions, build_loop
+from snpid.cli.harness import plant_options_for
+from snpid.plant_sim.node import build_plant
+from snpid.protocol.messages import StepRequest, WheelCommand, decode_odometry, encode
+from snpid.service.controllers import CONTROLLERS, make_axis_controller, make_controllers
+from snpid.service.options import ControllerOptions, build_loop
 
 perf_ns = time.perf_counter_ns
 

@@ -62,14 +62,14 @@ def _wait(pred, timeout: float) -> bool:
 def added_delay(duration: float, log=print, workdir: Path | None = None) -> dict[str, Any]:
     import zenoh
 
-    from cli.common import free_port
-    from cli.launch import Child, plant_argv
-    from plant_sim.latency import LatencyModel
-    from plant_sim.node import PlantOptions
-    from protocol import messages as msg
-    from protocol.keys import Keys
-    from protocol.session import SessionConfig
-    from service.scheduler import DeadlineScheduler
+    from snpid.cli.common import free_port
+    from snpid.cli.launch import Child, plant_argv
+    from snpid.plant_sim.latency import LatencyModel
+    from snpid.plant_sim.node import PlantOptions
+    from snpid.protocol import messages as msg
+    from snpid.protocol.keys import Keys
+    from snpid.protocol.session import SessionConfig
+    from snpid.service.scheduler import DeadlineScheduler
 
     work = Path(workdir or tempfile.mkdtemp(prefix="snpid-bench-transport-"))
     port = free_port()
@@ -165,12 +165,12 @@ def added_delay(duration: float, log=print, workdir: Path | None = None) -> dict
 
 
 def lockstep_throughput(duration: float, log=print, workdir: Path | None = None) -> dict[str, Any]:
-    from cli.common import free_port
-    from cli.harness import simulate
-    from cli.launch import Child, plant_argv, run_networked
-    from plant_sim.node import PlantOptions
-    from service.node import ControllerNode
-    from service.options import ControllerOptions
+    from snpid.cli.common import free_port
+    from snpid.cli.harness import simulate
+    from snpid.cli.launch import Child, plant_argv, run_networked
+    from snpid.plant_sim.node import PlantOptions
+    from snpid.service.node import ControllerNode
+    from snpid.service.options import ControllerOptions
 
     work = Path(workdir or tempfile.mkdtemp(prefix="snpid-bench-lockstep-"))
     out: dict[str, Any] = {}

@@ -17,8 +17,8 @@ import msgpack
 
 from benchmarks.bench_step import recorded_run
 from benchmarks.common import side_by_side
-from protocol import messages as M
-from service.options import ControllerOptions, build_loop
+from snpid.protocol import messages as M
+from snpid.service.options import ControllerOptions, build_loop
 
 perf_ns = time.perf_counter_ns
 

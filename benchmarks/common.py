@@ -95,7 +95,7 @@ def summary(values: Sequence[float]) -> dict[str, float]:
 
 def dist(values: Sequence[float]) -> dict[str, float]:
     """n, mean, p50, p90, p99, max of a timing sample: the same summary the results use."""
-    from service.metrics import distribution
+    from snpid.service.metrics import distribution
 
     return distribution(values)
 

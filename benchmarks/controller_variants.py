@@ -32,7 +32,7 @@ import time
 
 import numpy as np
 
-from service.controllers import make_axis_controller
+from snpid.service.controllers import make_axis_controller
 
 REFS = {
     "step": lambda k: 1.0,

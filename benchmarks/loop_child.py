@@ -4,7 +4,7 @@
 
 Kinds:
 
-* ``deadline``: ``service.scheduler.DeadlineScheduler`` as the controller node
+* ``deadline``: ``snpid.service.scheduler.DeadlineScheduler`` as the controller node
   uses it (absolute deadlines, sleep until 1 ms before, then spin).
 * ``deadline-nospin``: the same scheduler with ``spin=0`` (sleep to the absolute
   deadline, no spinning): isolates what the spin buys.
@@ -32,10 +32,10 @@ import time
 
 import numpy as np
 
-from protocol.messages import WheelCommand, encode
-from protocol.robot import MecanumKinematics, geometry
-from service.controllers import make_controllers
-from service.scheduler import DeadlineScheduler
+from snpid.protocol.messages import WheelCommand, encode
+from snpid.protocol.robot import MecanumKinematics, geometry
+from snpid.service.controllers import make_controllers
+from snpid.service.scheduler import DeadlineScheduler
 
 KINDS = ("deadline", "deadline-nospin", "naive")
 

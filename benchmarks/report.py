@@ -82,7 +82,7 @@ def sim_lines(s: dict[str, Any]) -> list[str]:
     rows = [[c, _f(v["ticks_per_s"]["median"], "{:,.0f}"), _f(v["ticks_per_s"]["p90"], "{:,.0f}"), _f(v["axis_steps_per_s_median"], "{:,.0f}")] for c, v in s["scalar"].items()]
     out += _table(["controller", "ticks/s median", "ticks/s p90", "axis-steps/s"], rows)
     out.append("")
-    out.append(f"**Batch** (`service.batch.simulate_batch`, {s['method']['batch']}): million axis-steps/s, median; stepping (end to end incl. building the cells)")
+    out.append(f"**Batch** (`snpid.service.batch.simulate_batch`, {s['method']['batch']}): million axis-steps/s, median; stepping (end to end incl. building the cells)")
     out.append("")
     ctrls = list(s["batch"])
     sizes = list(s["batch"][ctrls[0]])

@@ -1,5 +1,5 @@
-"""``python -m cli`` = ``snpid`` (how the launcher starts the controller process)."""
+"""``python -m snpid.cli`` = ``snpid`` (how the launcher starts the controller process)."""
 
-from cli.app import main
+from snpid.cli.app import main
 
 main()

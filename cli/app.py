@@ -16,7 +16,7 @@ from typing import Any, Optional
 
 import typer
 
-from cli.common import CliError, fail, parse_params, probability, seconds
+from snpid.cli.common import CliError, fail, parse_params, probability, seconds
 
 app = typer.Typer(
     name="snpid",
@@ -66,7 +66,7 @@ def latency_models(
     odom_latency: str | None,
 ):
     """The two directions' LatencyModel from the CLI flags (bare numbers are milliseconds)."""
-    from plant_sim.latency import LatencyModel, per_direction
+    from snpid.plant_sim.latency import LatencyModel, per_direction
 
     jit = seconds(jitter, "--jitter", bare_unit="ms")
     probability(loss, "--loss")
@@ -124,7 +124,7 @@ def _ms(v: Any) -> str:
 @app.command("scenarios")
 def scenarios_cmd(json_out: bool = typer.Option(False, "--json", help="Print the registry as JSON on stdout.")) -> None:
     """List the scenarios: trajectory, duration, geometry, saturation, and where in the paper each comes from."""
-    from service.scenarios import SCENARIOS
+    from snpid.service.scenarios import SCENARIOS
 
     rows = [
         {"name": s.name, "source": s.source, "duration": s.duration, "period": s.period, "geometry": s.geometry, "u_limit": s.u_limit, "description": s.description, "controllers": list(s.default_controllers)}
@@ -141,7 +141,7 @@ def scenarios_cmd(json_out: bool = typer.Option(False, "--json", help="Print the
 @app.command("controllers")
 def controllers_cmd(json_out: bool = typer.Option(False, "--json", help="Print the registry as JSON on stdout.")) -> None:
     """List the controllers and their parameters with defaults (set with --param KEY=VALUE)."""
-    from service.controllers import CONTROLLERS
+    from snpid.service.controllers import CONTROLLERS
 
     if json_out:
         print(json.dumps({n: {"description": s.description, "defaults": s.defaults} for n, s in CONTROLLERS.items()}, default=str))
@@ -175,13 +175,13 @@ O_PREDICT_DELAY = typer.Option(None, "--predict-delay", help="Command delay the 
 def _finish(results: dict[str, Any], out: Path | None, json_out: bool, code: int, quiet: bool = False) -> None:
     """Write, print and exit: the common end of `run` and `controller`."""
     if out is not None:
-        from service.results import write_results
+        from snpid.service.results import write_results
 
         write_results(out, results)
     if not quiet:
         _print_metrics_table(results)
     if json_out:
-        from service.results import dumps
+        from snpid.service.results import dumps
 
         sys.stdout.write(dumps(results) + "\n")
         sys.stdout.flush()
@@ -190,7 +190,7 @@ def _finish(results: dict[str, Any], out: Path | None, json_out: bool, code: int
 
 def controller_options(scenario: str, controller: str, mode: Mode, seed: int, duration: str | None, param: list[str] | None, geometry: str | None, stale_after: str, predictor: bool, predict_delay: str | None, robot: str, series: bool, **network: Any):
     """``ControllerOptions`` from the flags `run` and `controller` share (strings parsed here), plus ``network`` fields."""
-    from service.options import ControllerOptions
+    from snpid.service.options import ControllerOptions
 
     return ControllerOptions(
         scenario=scenario,
@@ -251,17 +251,17 @@ def run_cmd(
 
     Exit codes: 0 ok, 1 the run failed (the reason is printed and in the results), 2 bad arguments, 130 interrupted.
     """
-    from plant_sim.node import PlantOptions
-    from service.options import ControllerOptions
+    from snpid.plant_sim.node import PlantOptions
+    from snpid.service.options import ControllerOptions
 
     try:
         cmd_model, odom_model = latency_models(latency, jitter, jitter_dist, loss, burst_enter, burst_exit, burst_loss, reorder, duplicate, cmd_latency, odom_latency)
         copts = controller_options(scenario, controller, mode, seed, duration, param, geometry, stale_after, predictor, predict_delay, robot, series, port=port if port else 7447)
         copts.validate()
-        from cli.common import check_controller
+        from snpid.cli.common import check_controller
 
         check_controller(copts)  # a bad --param is a usage error here, not a traceback in the child
-        from cli.harness import plant_options_for
+        from snpid.cli.harness import plant_options_for
 
         popts = plant_options_for(
             copts,
@@ -279,7 +279,7 @@ def run_cmd(
 
     recording = default_recording(out, scenario, controller)
     if mode == Mode.inprocess:
-        from cli.harness import simulate
+        from snpid.cli.harness import simulate
 
         sim = simulate(copts, popts)
         results = sim.results
@@ -289,7 +289,7 @@ def run_cmd(
             telemetry.log_batch(sim.records)
             telemetry.close()
     else:
-        from cli.launch import run_networked
+        from snpid.cli.launch import run_networked
 
         results, code = run_networked(copts, popts, port=port or None, rerun=rerun.value, rerun_url=rerun_url, rrd=rrd, default_rrd=recording)
 
@@ -333,8 +333,8 @@ def controller_cmd(
     """
     import logging
 
-    from service.node import ControllerNode, exit_code, install_signal_handlers
-    from service.options import ControllerOptions
+    from snpid.service.node import ControllerNode, exit_code, install_signal_handlers
+    from snpid.service.options import ControllerOptions
 
     logging.basicConfig(level=getattr(logging, log_level.upper(), logging.INFO), format="%(asctime)s %(name)s %(levelname)s: %(message)s", stream=sys.stderr)
     if mode == Mode.inprocess:
@@ -360,7 +360,7 @@ def controller_cmd(
             startup_timeout=seconds(startup_timeout, "--startup-timeout"),  # type: ignore[arg-type]
             plant_timeout=seconds(plant_timeout, "--plant-timeout"),  # type: ignore[arg-type]
         ).validate()
-        from cli.common import check_controller
+        from snpid.cli.common import check_controller
 
         check_controller(copts)  # --param, --listen-port, --zenoh-config
     except (CliError, ValueError, FileNotFoundError) as exc:
@@ -383,7 +383,7 @@ def plant_cmd(ctx: typer.Context) -> None:
     Listens on tcp/127.0.0.1:PORT, publishes odometry, takes wheel commands, and
     applies the injected latency, jitter and loss to both directions.
     """
-    from plant_sim.node import main as plant_main
+    from snpid.plant_sim.node import main as plant_main
 
     raise SystemExit(plant_main(list(ctx.args), prog="snpid plant"))
 
@@ -402,7 +402,7 @@ def paper_cmd(
     Every published parameter is used as printed; differences are reported, not tuned away
     (docs/paper-notes.md explains them).
     """
-    from cli.paper import STUDIES, format_study, run_study
+    from snpid.cli.paper import STUDIES, format_study, run_study
 
     names = [s.strip() for s in scenarios.split(",") if s.strip()]
     unknown = [n for n in names if n not in STUDIES]
@@ -413,11 +413,11 @@ def paper_cmd(
     study = run_study(names, seeds=seeds, variants={"ekf-snpid[safe]": {"variant": "safe"}} if variants else None, workers=max(1, workers))
     sys.stderr.write(format_study(study) + "\n")
     if out is not None:
-        from service.results import _clean, write_results
+        from snpid.service.results import _clean, write_results
 
         write_results(out, _clean(study))
     if json_out:
-        from service.results import _clean
+        from snpid.service.results import _clean
 
         sys.stdout.write(json.dumps(_clean(study), allow_nan=False) + "\n")
 
@@ -481,8 +481,8 @@ def sweep_cmd(
     import threading
     from dataclasses import asdict, replace
 
-    from cli import sweep as sw
-    from service.results import _clean, write_results
+    from snpid.cli import sweep as sw
+    from snpid.service.results import _clean, write_results
 
     try:
         data = sw.load_toml(config) if config else {}
@@ -544,7 +544,7 @@ def sweep_cmd(
     for p in figures:
         sys.stderr.write(f"figure: {p}\n")
     if rrd is not None and figures:
-        from service.telemetry import Telemetry, TelemetryOptions
+        from snpid.service.telemetry import Telemetry, TelemetryOptions
 
         tel = Telemetry(TelemetryOptions(mode="off", rrd=rrd, recording_name=f"sweep-{out.name}"))
         tel.start(None)
@@ -561,10 +561,10 @@ def sweep_cmd(
 
 
 def open_telemetry(rerun: RerunMode, rerun_url: str | None, rrd: Path | None, default_rrd: Path | None, copts: Any):
-    """A started ``service.telemetry.Telemetry`` for these flags, or None for ``--rerun off`` without ``--rrd``."""
+    """A started ``snpid.service.telemetry.Telemetry`` for these flags, or None for ``--rerun off`` without ``--rrd``."""
     if rerun == RerunMode.off and rrd is None:
         return None
-    from service.telemetry import RunMeta, Telemetry, TelemetryOptions
+    from snpid.service.telemetry import RunMeta, Telemetry, TelemetryOptions
 
     tel = Telemetry(TelemetryOptions(mode=rerun.value, url=rerun_url, rrd=rrd, default_rrd=default_rrd, recording_name=f"{copts.scenario}-{copts.controller}-seed{copts.seed}-{copts.mode}"))
     tel.start(RunMeta.from_scenario(copts.resolved_scenario(), copts.controller))  # announces where it records
@@ -582,7 +582,7 @@ def default_recording(out: Path | None, scenario: str, controller: str) -> Path:
 @app.command("view")
 def view_cmd(path: Path = typer.Argument(..., help="A recording saved by --rrd or --rerun auto.")) -> None:
     """Open a saved .rrd recording in the Rerun viewer (needs a display; otherwise prints how to open it elsewhere)."""
-    from service.telemetry import open_viewer
+    from snpid.service.telemetry import open_viewer
 
     raise SystemExit(open_viewer(path))
 

@@ -8,7 +8,7 @@ import socket
 import sys
 from typing import Any, NoReturn
 
-from plant_sim.latency import parse_duration
+from snpid.plant_sim.latency import parse_duration
 
 
 class CliError(Exception):

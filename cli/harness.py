@@ -1,8 +1,8 @@
 """The in-process harness: the controller's loop and the plant's model in one process.
 
 ``simulate`` composes exactly the objects the two processes wrap —
-``service.options.build_loop`` and ``plant_sim.node.build_plant`` — and runs
-them on the lockstep schedule of ``service.lockstep``. It is what
+``snpid.service.options.build_loop`` and ``snpid.plant_sim.node.build_plant`` — and runs
+them on the lockstep schedule of ``snpid.service.lockstep``. It is what
 ``snpid run --mode inprocess``, ``snpid paper`` and ``snpid sweep --engine
 inprocess`` run; a lockstep run over Zenoh gives the same trajectory.
 """
@@ -13,12 +13,12 @@ import time
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
-from plant_sim.node import PlantOptions, build_plant
-from service.lockstep import run_lockstep
-from service.loop import ControlLoop
-from service.options import ControllerOptions, build_loop, loop_results
-from service.records import TickRecord
-from service.scenarios import Scenario
+from snpid.plant_sim.node import PlantOptions, build_plant
+from snpid.service.lockstep import run_lockstep
+from snpid.service.loop import ControlLoop
+from snpid.service.options import ControllerOptions, build_loop, loop_results
+from snpid.service.records import TickRecord
+from snpid.service.scenarios import Scenario
 
 
 @dataclass

@@ -1,8 +1,8 @@
 """Spawn and supervise a plant process and a controller process; always clean up.
 
 ``run_networked`` is what ``snpid run --mode realtime|lockstep`` and the sweep's
-networked engine do: start ``python -m plant_sim`` listening on a free loopback
-port and ``python -m cli controller`` connected to it (start order does not
+networked engine do: start ``python -m snpid.plant_sim`` listening on a free loopback
+port and ``python -m snpid.cli controller`` connected to it (start order does not
 matter: the controller waits for the plant's liveliness), forward SIGINT/SIGTERM
 to the controller so it writes its results, stop the plant, and return the
 controller's results with the plant's final status merged in. Every child is in
@@ -23,10 +23,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from cli.common import free_port
-from plant_sim.node import PlantOptions
-from service.options import ControllerOptions
-from service.results import build_results, load_results
+from snpid.cli.common import free_port
+from snpid.plant_sim.node import PlantOptions
+from snpid.service.options import ControllerOptions
+from snpid.service.results import build_results, load_results
 
 log = logging.getLogger("snpid.launch")
 
@@ -89,7 +89,7 @@ class Child:
 
 def plant_argv(popts: PlantOptions, port: int, status_out: Path | None = None) -> list[str]:
     """The command line of a plant process for these options."""
-    argv = [sys.executable, "-m", "plant_sim", *popts.to_argv(), "--port", str(port)]
+    argv = [sys.executable, "-m", "snpid.plant_sim", *popts.to_argv(), "--port", str(port)]
     if status_out is not None:
         argv += ["--status-out", str(status_out)]
     return argv
@@ -97,7 +97,7 @@ def plant_argv(popts: PlantOptions, port: int, status_out: Path | None = None) -
 
 def controller_argv(copts: ControllerOptions, port: int, out: Path, rerun: str = "off", rerun_url: str | None = None, rrd: Path | None = None, default_rrd: Path | None = None) -> list[str]:
     """The command line of a controller process for these options."""
-    argv = [sys.executable, "-m", "cli", "controller", *copts.to_argv(), "--port", str(port), "--out", str(out), "--quiet"]
+    argv = [sys.executable, "-m", "snpid.cli", "controller", *copts.to_argv(), "--port", str(port), "--out", str(out), "--quiet"]
     argv += ["--rerun", rerun]
     if rerun_url:
         argv += ["--rerun-url", rerun_url]
@@ -141,7 +141,7 @@ def run_networked(
 
     ``stop``: setting it interrupts the run like Ctrl-C (the controller still writes its results).
     """
-    from cli.harness import plant_options_for
+    from snpid.cli.harness import plant_options_for
 
     port = port or free_port()
     copts = ControllerOptions(**{**copts.to_dict(), "port": port})

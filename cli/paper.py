@@ -14,9 +14,9 @@ import math
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
-from plant_sim.node import PlantOptions
-from service.metrics import diverged, percent_error, summarize
-from service.options import ControllerOptions
+from snpid.plant_sim.node import PlantOptions
+from snpid.service.metrics import diverged, percent_error, summarize
+from snpid.service.options import ControllerOptions
 
 AXES = ("x", "y", "theta")
 
@@ -55,7 +55,7 @@ DETERMINISTIC = {"pid", "pid-aw"}
 
 
 def _one(args: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
-    from cli.harness import simulate
+    from snpid.cli.harness import simulate
 
     scenario, controller, seed, params = args
     sim = simulate(ControllerOptions(scenario=scenario, controller=controller, seed=seed, params=params, mode="inprocess"), PlantOptions(), keep_records=False)

@@ -30,12 +30,12 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from plant_sim.latency import LatencyModel
-from plant_sim.node import PlantOptions
-from service.controllers import CONTROLLERS
-from service.metrics import diverged, summarize
-from service.options import ControllerOptions
-from service.scenarios import get_scenario
+from snpid.plant_sim.latency import LatencyModel
+from snpid.plant_sim.node import PlantOptions
+from snpid.service.controllers import CONTROLLERS
+from snpid.service.metrics import diverged, summarize
+from snpid.service.options import ControllerOptions
+from snpid.service.scenarios import get_scenario
 
 ENGINES = ("lockstep", "realtime", "inprocess")
 AXES = ("x", "y", "theta")
@@ -214,11 +214,11 @@ def run_cell(cell: Cell, engine: str, stop: threading.Event | None = None) -> di
     copts, popts = cell.options(engine)
     t0 = time.perf_counter()
     if engine == "inprocess":
-        from cli.harness import simulate
+        from snpid.cli.harness import simulate
 
         results = simulate(copts, popts, keep_records=False).results
     else:
-        from cli.launch import run_networked
+        from snpid.cli.launch import run_networked
 
         results, _code = run_networked(copts, popts, rerun="off", handle_signals=False, stop=stop, stderr=_quiet_stderr())
     return row_of(cell, results, engine, time.perf_counter() - t0)

@@ -3,7 +3,7 @@
 Pure: no clock, no I/O; ``advance(dt)`` moves the model forward by ``dt`` seconds.
 
 * **Setpoints** are wheel angular velocities in rad/s (FL, FR, BL, BR, the paper's
-  sign convention, see ``protocol.robot``), each clamped to ``+-geometry.wheel_limit``
+  sign convention, see ``snpid.protocol.robot``), each clamped to ``+-geometry.wheel_limit``
   on its own, as a motor controller saturates each joint. With ``quantize_rpm``
   a setpoint is first rounded to whole motor rpm, as the youBot driver sends
   them (one motor rpm is ``2 pi/60 * GEAR_RATIO`` = 0.00405 rad/s of wheel).
@@ -12,7 +12,7 @@ Pure: no clock, no I/O; ``advance(dt)`` moves the model forward by ``dt`` second
   integrated in steps of at most ``cycle`` (1 ms, the youBot's EtherCAT cycle),
   each with the step's mean wheel speed held constant; wheel angles are exact.
   Without lag the wheel speed is the setpoint and ``advance`` is exact for
-  constant wheel speeds (``protocol.robot.integrate_twist``).
+  constant wheel speeds (``snpid.protocol.robot.integrate_twist``).
 * **Odometry** is integrated from wheel angle increments like the youBot
   driver's: after every integration step the increment of the (optionally
   encoder-quantised) wheel angles is mapped through the forward kinematics to a
@@ -33,7 +33,7 @@ import math
 import random
 from collections.abc import Sequence
 
-from protocol.robot import YOUBOT_ENCODER_TICKS, YOUBOT_GEAR_RATIO, Geometry, MecanumKinematics, integrate_twist
+from snpid.protocol.robot import YOUBOT_ENCODER_TICKS, YOUBOT_GEAR_RATIO, Geometry, MecanumKinematics, integrate_twist
 
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]

@@ -1,9 +1,9 @@
 """The plant process: the emulated youBot base behind real Zenoh sessions.
 
-``python -m plant_sim --port 7447 --latency 50ms --jitter 10ms --seed 1`` (or
+``python -m snpid.plant_sim --port 7447 --latency 50ms --jitter 10ms --seed 1`` (or
 ``snpid plant ...``) runs it; :func:`run_plant` runs it from Python.
 
-Zenoh I/O (keys from ``protocol.keys``, robot id ``--robot``)
+Zenoh I/O (keys from ``snpid.protocol.keys``, robot id ``--robot``)
 --------------------------------------------------------------
 * subscribes ``snpid/<robot>/base/wheel_cmd``; the callback only stores
   ``(payload bytes, time.monotonic())`` and wakes the main thread;
@@ -49,10 +49,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from protocol import messages as msg
-from protocol.keys import DEFAULT_ROBOT, Keys, check_robot_id
-from protocol.robot import PRESETS, Geometry, geometry as geometry_preset
-from protocol.session import LOOPBACK, SessionConfig, endpoint
+from snpid.protocol import messages as msg
+from snpid.protocol.keys import DEFAULT_ROBOT, Keys, check_robot_id
+from snpid.protocol.robot import PRESETS, Geometry, geometry as geometry_preset
+from snpid.protocol.session import LOOPBACK, SessionConfig, endpoint
 
 from .latency import JITTER_DISTS, LatencyModel, parse_duration, per_direction
 from .youbot import YoubotPlant
@@ -154,7 +154,7 @@ class PlantOptions:
         return d
 
     def to_argv(self) -> list[str]:
-        """Command-line flags for ``python -m plant_sim`` that parse back to exactly these options."""
+        """Command-line flags for ``python -m snpid.plant_sim`` that parse back to exactly these options."""
         argv = ["--robot", self.robot, "--port", str(self.port), "--host", self.host, "--geometry", self.geometry]
         if self.zenoh_config is not None:
             argv += ["--zenoh-config", str(self.zenoh_config)]
@@ -628,7 +628,7 @@ def _noise(text: str) -> tuple[float, float | None]:
     return vals[0], (vals[1] if len(vals) == 2 else None)
 
 
-def build_parser(prog: str = "python -m plant_sim") -> argparse.ArgumentParser:
+def build_parser(prog: str = "python -m snpid.plant_sim") -> argparse.ArgumentParser:
     p = _Parser(
         prog=prog,
         description="The emulated youBot base over Zenoh, with injectable latency, jitter and loss. "
@@ -681,7 +681,7 @@ def _pose(text: str) -> tuple[float, float, float]:
     return values  # type: ignore[return-value]
 
 
-def parse_args(argv: list[str] | None = None, prog: str = "python -m plant_sim") -> PlantOptions:
+def parse_args(argv: list[str] | None = None, prog: str = "python -m snpid.plant_sim") -> PlantOptions:
     """Command-line flags to validated :class:`PlantOptions`; raises :class:`UsageError`."""
     ns = build_parser(prog).parse_args(argv)
     if ns.zenoh_config is not None and not ns.zenoh_config.is_file():
@@ -746,8 +746,8 @@ def _spec(flag: str, text: str, base: LatencyModel) -> LatencyModel:
         raise UsageError(f"{flag}: {exc}") from None
 
 
-def main(argv: list[str] | None = None, prog: str = "python -m plant_sim") -> int:
-    """``python -m plant_sim`` (or ``snpid plant``): parse, configure logging to stderr, run. Exit code 2 on bad arguments."""
+def main(argv: list[str] | None = None, prog: str = "python -m snpid.plant_sim") -> int:
+    """``python -m snpid.plant_sim`` (or ``snpid plant``): parse, configure logging to stderr, run. Exit code 2 on bad arguments."""
     try:
         options = parse_args(argv, prog)
     except UsageError as exc:

@@ -42,8 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from protocol.messages import ERROR_CODES, FLAG_LIMITED, FLAG_RESET, FLAG_TIMEOUT, Odometry, StepReply, StepRequest, WheelCommand
-from protocol.robot import Geometry, MecanumKinematics
+from snpid.protocol.messages import ERROR_CODES, FLAG_LIMITED, FLAG_RESET, FLAG_TIMEOUT, Odometry, StepReply, StepRequest, WheelCommand
+from snpid.protocol.robot import Geometry, MecanumKinematics
 
 from .base import KinematicBase
 from .latency import DeliveryQueue, LatencyModel

@@ -1,6 +1,6 @@
 """The vectorised batch path: many controllers x seeds stepped as numpy arrays, for sweeps.
 
-One scalar run (``cli.harness.simulate``) costs a few tens of microseconds per
+One scalar run (``snpid.cli.harness.simulate``) costs a few tens of microseconds per
 tick in CPython; a sweep of hundreds of cells (parameter sets x seeds) spends
 almost all of that in interpreter overhead. This module steps ``N`` cells at
 once: every state variable of a controller is one array, so one numpy operation
@@ -28,14 +28,14 @@ What is vectorised
 * Controllers: ``ekf-snpid`` (every variant: ``backcalc`` paper/linear/hard,
   ``aw_no_cross``, ``nonneg_gains``, ``p_max``, ``limit``, and the numerical
   guards), ``pid`` and ``pid-aw``. Cells are built by the registry
-  (``service.controllers.make_controllers``) and their resolved parameters and
+  (``snpid.service.controllers.make_controllers``) and their resolved parameters and
   seeded initial weights are read back, so a batch cell starts exactly where the
   scalar controller of the same parameters and seed starts. Numeric parameters
   may differ per cell; ``backcalc`` must be the same for all cells of a batch.
 * Plant: the ideal kinematic base of ``plant_sim`` (no motor lag, no odometry
   noise, no rpm/encoder quantisation, zero network delay), with each wheel
   clamped to the wheel limit and the pose integrated exactly for a constant
-  twist over each period (``protocol.robot.integrate_twist``, vectorised). The
+  twist over each period (``snpid.protocol.robot.integrate_twist``, vectorised). The
   odometry is integrated from wheel-angle increments like the scalar plant's, so
   the pose the controller sees is the same float computation.
 * Not vectorised: latency, jitter, loss, motor lag, noise and quantisation (the
@@ -45,7 +45,7 @@ What is vectorised
 
 This module is pure like the scalar core: no clock, no I/O (the benchmarks in
 ``benchmarks/`` time it). It imports nothing from ``plant_sim`` (service and
-plant_sim are peers); the plant here is built from ``protocol.robot`` alone.
+plant_sim are peers); the plant here is built from ``snpid.protocol.robot`` alone.
 """
 
 from __future__ import annotations
@@ -56,13 +56,13 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from protocol.robot import Geometry, MecanumKinematics, geometry as geometry_preset
-from service.controllers import AXES, AxisController, NonFiniteInput, make_controllers
-from service.controllers import ekf_snpid as _ekf
-from service.controllers import pid as _pid
-from service.controllers.ekf_snpid import EkfSnpid
-from service.controllers.pid import Pid, PidAw
-from service.scenarios import Scenario, get_scenario
+from snpid.protocol.robot import Geometry, MecanumKinematics, geometry as geometry_preset
+from snpid.service.controllers import AXES, AxisController, NonFiniteInput, make_controllers
+from snpid.service.controllers import ekf_snpid as _ekf
+from snpid.service.controllers import pid as _pid
+from snpid.service.controllers.ekf_snpid import EkfSnpid
+from snpid.service.controllers.pid import Pid, PidAw
+from snpid.service.scenarios import Scenario, get_scenario
 
 __all__ = [
     "BATCH_CONTROLLERS",
@@ -146,7 +146,7 @@ def _clip_error(e: np.ndarray, e_max: float, who: str) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- EKF-SNPID
 class BatchEkfSnpid(BatchController):
-    """EKF-SNPID (``service.controllers.ekf_snpid``) for N cells x 3 axes at once.
+    """EKF-SNPID (``snpid.service.controllers.ekf_snpid``) for N cells x 3 axes at once.
 
     Parameters
     ----------
@@ -342,7 +342,7 @@ class BatchEkfSnpid(BatchController):
 
 # ----------------------------------------------------------------------------- PID, PID-AW
 class BatchPid(BatchController):
-    """The discrete PID (``service.controllers.pid.Pid``, eq. 20-22) for N cells x 3 axes.
+    """The discrete PID (``snpid.service.controllers.pid.Pid``, eq. 20-22) for N cells x 3 axes.
 
     State: ``s`` (integral of the error), ``e_prev``; parameters ``kp ki kd limit``, all (3, N).
     """
@@ -483,7 +483,7 @@ def integrate_twist(
     dt: float,
     sincos0: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
-    """``protocol.robot.integrate_twist`` for arrays: exact pose after a constant body twist for ``dt``.
+    """``snpid.protocol.robot.integrate_twist`` for arrays: exact pose after a constant body twist for ``dt``.
 
     Returns ``(x1, y1, theta1, (sin theta1, cos theta1))``; pass the last item
     back as ``sincos0`` of the next call to save two of the six trig evaluations.
@@ -514,7 +514,7 @@ def integrate_twist(
 
 
 class BatchKinematicPlant:
-    """N ideal kinematic mecanum bases (``plant_sim.base.KinematicBase`` without lag, noise or quantisation).
+    """N ideal kinematic mecanum bases (``snpid.plant_sim.base.KinematicBase`` without lag, noise or quantisation).
 
     Parameters
     ----------
@@ -594,7 +594,7 @@ class BatchResult:
     """What :func:`simulate_batch` returns. Cell ``i`` ran ``params[param_index[i]]`` with ``seeds[i]``.
 
     ``metrics[name][axis]`` is an (N,) array for the names of
-    ``service.metrics.tracking_metrics`` (``rms``, ``mad``, ``max_abs``,
+    ``snpid.service.metrics.tracking_metrics`` (``rms``, ``mad``, ``max_abs``,
     ``overshoot``, ``effort``, ``saturation_time``; ``mad_about_mean`` only when
     the run was recorded). ``t`` are the sampling instants (s). With ``record``:
     ``errors``, ``poses`` (odometry), ``commands`` (u_x, u_y, u_theta) as
@@ -674,7 +674,7 @@ def simulate_batch(
 ) -> BatchResult:
     """Run one scenario for every (params, seed) cell at once; zero latency, ideal kinematic plant.
 
-    Equivalent, cell by cell, to ``cli.harness.simulate(ControllerOptions(scenario,
+    Equivalent, cell by cell, to ``snpid.cli.harness.simulate(ControllerOptions(scenario,
     controller, params=p, seed=s, duration=..., period=..., geometry=...),
     PlantOptions(wheel_limit=..., watchdog=...))`` with the plant's defaults (no
     latency, noise, lag or quantisation, odometry at 20 Hz, the scenario's
@@ -689,7 +689,7 @@ def simulate_batch(
     Parameters
     ----------
     scenario : str or Scenario
-        Registry name (``service.scenarios``) or a scenario object.
+        Registry name (``snpid.service.scenarios``) or a scenario object.
     controller : str
         ``ekf-snpid``, ``pid`` or ``pid-aw``.
     seeds : sequence of int
@@ -826,7 +826,7 @@ def run_batch(setup: BatchSetup, *, record: bool = False) -> BatchResult:
             bad = ~np.isfinite(wheels).all(axis=0)
             nonfinite += int(bad.sum())
             wheels = np.where(bad, 0.0, wheels)
-        # metrics (service.metrics.tracking_metrics, accumulated)
+        # metrics (snpid.service.metrics.tracking_metrics, accumulated)
         ae = np.abs(e)
         sum_sq += e * e
         sum_abs += ae

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 from typing import Callable
 
-from protocol.messages import StepReply, StepRequest
-from service.loop import ControlLoop
-from service.records import TickRecord
+from snpid.protocol.messages import StepReply, StepRequest
+from snpid.service.loop import ControlLoop
+from snpid.service.records import TickRecord
 
 StepFn = Callable[[StepRequest], StepReply]
 

@@ -23,7 +23,7 @@ Delay compensation (``predictor=True``) predicts the pose forward, from the
 odometry sampling instant to when the new command is expected to act, by
 integrating the commands still in flight through the kinematic model: a
 Smith-predictor-like step that needs no model of the controller, only of the
-robot, which ``protocol.robot`` already is.
+robot, which ``snpid.protocol.robot`` already is.
 """
 
 from __future__ import annotations
@@ -36,12 +36,12 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from protocol.messages import Odometry, WheelCommand
-from protocol.robot import MecanumKinematics, integrate_twist, wrap_angle
-from service.controllers.base import AxisController
-from service.metrics import distribution, tracking_metrics
-from service.records import TickRecord
-from service.scenarios import Trajectory
+from snpid.protocol.messages import Odometry, WheelCommand
+from snpid.protocol.robot import MecanumKinematics, integrate_twist, wrap_angle
+from snpid.service.controllers.base import AxisController
+from snpid.service.metrics import distribution, tracking_metrics
+from snpid.service.records import TickRecord
+from snpid.service.scenarios import Trajectory
 
 _NAN3 = (math.nan, math.nan, math.nan)
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
@@ -99,7 +99,7 @@ class ControlLoop:
         ``t -> (x_r, y_r, theta_r)`` with ``t`` seconds since ``t_start``.
     controllers : (x, y, theta) axis controllers
     kinematics : MecanumKinematics
-        The robot's kinematics (``protocol.robot``), for ``J(theta)``.
+        The robot's kinematics (``snpid.protocol.robot``), for ``J(theta)``.
     config : LoopConfig
     t_start : float
         Clock value at which the run starts (0 in simulated time; the

@@ -1,18 +1,18 @@
 """The controller process: the control loop behind a Zenoh session (the imperative shell).
 
 Real time (``mode="realtime"``)
-    A :class:`~service.scheduler.DeadlineScheduler` wakes at absolute 20 Hz
+    A :class:`~snpid.service.scheduler.DeadlineScheduler` wakes at absolute 20 Hz
     deadlines. Each tick drains the odometry received since the last one
     (Zenoh's callback only appends ``(bytes, t_rx)`` to a deque), decodes it
     strictly (a bad payload is counted by error code and logged, rate-limited),
-    steps :class:`~service.loop.ControlLoop` and publishes the wheel command.
+    steps :class:`~snpid.service.loop.ControlLoop` and publishes the wheel command.
     Telemetry is handed to a queue; nothing else happens in the tick. The
     garbage collector is disabled during the run and collected between ticks
     when there is slack, so it never pauses a tick.
 Lockstep (``mode="lockstep"``)
     The plant owns simulated time; each tick is one ``sim/step`` query carrying
     the command, answered with the odometry delivered by the next tick
-    (``service.lockstep.run_lockstep``, the same schedule as the harness).
+    (``snpid.service.lockstep.run_lockstep``, the same schedule as the harness).
 
 Start-up waits for the plant's liveliness token and (real time) its first
 odometry, up to ``startup_timeout``. If the plant's token disappears or no
@@ -35,14 +35,14 @@ from typing import Any, Callable
 
 import zenoh
 
-from protocol import messages as msg
-from protocol.keys import Keys
-from protocol.session import SessionConfig, open_session
-from service.lockstep import run_lockstep
-from service.loop import ControlLoop
-from service.options import ControllerOptions, build_loop, loop_results
-from service.records import TickRecord
-from service.scheduler import DeadlineScheduler
+from snpid.protocol import messages as msg
+from snpid.protocol.keys import Keys
+from snpid.protocol.session import SessionConfig, open_session
+from snpid.service.lockstep import run_lockstep
+from snpid.service.loop import ControlLoop
+from snpid.service.options import ControllerOptions, build_loop, loop_results
+from snpid.service.records import TickRecord
+from snpid.service.scheduler import DeadlineScheduler
 
 log = logging.getLogger("snpid.controller")
 

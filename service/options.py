@@ -13,11 +13,11 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from protocol.keys import DEFAULT_ROBOT, check_robot_id
-from protocol.robot import MecanumKinematics, geometry as geometry_preset
-from service.controllers import CONTROLLERS, make_controllers
-from service.loop import ControlLoop, LoopConfig
-from service.scenarios import Scenario, get_scenario
+from snpid.protocol.keys import DEFAULT_ROBOT, check_robot_id
+from snpid.protocol.robot import MecanumKinematics, geometry as geometry_preset
+from snpid.service.controllers import CONTROLLERS, make_controllers
+from snpid.service.loop import ControlLoop, LoopConfig
+from snpid.service.scenarios import Scenario, get_scenario
 
 MODES = ("realtime", "lockstep", "inprocess")
 
@@ -41,11 +41,11 @@ class ControllerOptions:
     geometry : str or None
         Override the scenario's geometry preset (the controller's J(theta)).
     stale_after, predictor, predict_delay
-        See :class:`service.loop.LoopConfig`.
+        See :class:`snpid.service.loop.LoopConfig`.
     mode : str
         ``realtime``, ``lockstep`` or ``inprocess``.
     robot, port, host, listen_port, zenoh_config
-        Where the plant is (see ``protocol.session``).
+        Where the plant is (see ``snpid.protocol.session``).
     startup_timeout : float
         Seconds to wait for the plant and its first odometry.
     plant_timeout : float
@@ -210,7 +210,7 @@ def loop_results(
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The results object of a run from its loop, in any mode (schema ``snpid.results``)."""
-    from service.results import build_results
+    from snpid.service.results import build_results
 
     all_timing = loop.timing()
     all_timing.update(timing)

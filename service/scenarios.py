@@ -110,7 +110,7 @@ class CsvTrajectory:
 
 
 # Controller parameters of the paper's sections, as overrides of the registry
-# defaults (service.controllers; which are Sec. 4.1's values).
+# defaults (snpid.service.controllers; which are Sec. 4.1's values).
 _SIM_PARAMS: dict[str, dict[str, Any]] = {}
 _EXP_PARAMS: dict[str, dict[str, Any]] = {
     "pid": {"kp": {"x": 1.5, "y": 1.5, "theta": 0.5}, "ki": {"x": 0.5, "y": 0.5, "theta": 0.3}, "kd": {"x": 0.01, "y": 0.01, "theta": 0.01}},
@@ -135,7 +135,7 @@ class Scenario:
     period : float
         Control period T, s.
     geometry : str
-        ``protocol.robot.PRESETS`` name.
+        ``snpid.protocol.robot.PRESETS`` name.
     u_limit : float or None
         Saturation of each axis command (m/s, m/s, rad/s); None = none.
     controller_params : dict

@@ -14,7 +14,7 @@ import math
 import time
 from typing import Callable
 
-from service.metrics import distribution
+from snpid.service.metrics import distribution
 
 
 class DeadlineScheduler:

@@ -51,7 +51,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Iterable, Literal, Mapping, Sequence
 
-from service.records import TickRecord
+from snpid.service.records import TickRecord
 
 AXES: tuple[str, str, str] = ("x", "y", "theta")
 WHEELS: tuple[str, str, str, str] = ("front_left", "front_right", "back_left", "back_right")
@@ -147,7 +147,7 @@ class RunMeta:
         """A :class:`RunMeta` from itself, a mapping (unknown keys go to ``extra``) or None.
 
         A ``geometry`` entry (anything with ``half_length``, ``half_width``,
-        ``wheel_radius``, ``wheel_limit``, e.g. ``protocol.robot.Geometry``) fills the
+        ``wheel_radius``, ``wheel_limit``, e.g. ``snpid.protocol.robot.Geometry``) fills the
         geometry fields.
         """
         if meta is None:
@@ -173,11 +173,11 @@ class RunMeta:
 
     @classmethod
     def from_scenario(cls, scenario: Any, controller: str, *, geometry: Any = None, duration: float | None = None, period: float | None = None) -> "RunMeta":
-        """Meta for a ``service.scenarios.Scenario`` run: limits, geometry preset, sampled reference path.
+        """Meta for a ``snpid.service.scenarios.Scenario`` run: limits, geometry preset, sampled reference path.
 
-        ``geometry``: a ``protocol.robot.Geometry`` or preset name overriding the scenario's.
+        ``geometry``: a ``snpid.protocol.robot.Geometry`` or preset name overriding the scenario's.
         """
-        from protocol.robot import geometry as preset
+        from snpid.protocol.robot import geometry as preset
 
         g = geometry if geometry is not None else scenario.geometry
         if isinstance(g, str):
@@ -1127,7 +1127,7 @@ def open_viewer(path: str | Path, *, wait: bool = True, env: Mapping[str, str] |
             f"snpid view: no usable display (DISPLAY/WAYLAND_DISPLAY unset or unreachable), not starting the viewer.\n"
             f"  On a machine with a display:  snpid view {p}   (or: rerun {p})\n"
             f"  Check the file here:          rerun rrd verify {p}\n"
-            f"  Headless screenshot:          python -m service.telemetry screenshot {p} dashboard.png",
+            f"  Headless screenshot:          python -m snpid.service.telemetry screenshot {p} dashboard.png",
             file=sys.stderr,
         )
         return 3
@@ -1221,7 +1221,7 @@ def demo_records(n: int = 600, dt: float = 0.05, seed: int = 1) -> tuple[RunMeta
 
     A kinematic mecanum base (first-order velocity lag) follows a circle of radius 1 m
     with a heading sweep; each axis runs a saturated PI-D whose gains drift like a
-    learning neuron's. Not a controller from ``service.controllers``: a demo only.
+    learning neuron's. Not a controller from ``snpid.service.controllers``: a demo only.
     """
     import random
 
@@ -1288,7 +1288,7 @@ def demo_records(n: int = 600, dt: float = 0.05, seed: int = 1) -> tuple[RunMeta
 def _main(argv: Sequence[str] | None = None) -> int:
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m service.telemetry", description="snpid telemetry tools")
+    ap = argparse.ArgumentParser(prog="python -m snpid.service.telemetry", description="snpid telemetry tools")
     sub = ap.add_subparsers(dest="cmd", required=True)
     d = sub.add_parser("demo", help="record a synthetic demo run (not a real controller)")
     d.add_argument("rrd", type=Path)
@@ -1299,7 +1299,7 @@ def _main(argv: Sequence[str] | None = None) -> int:
     s.add_argument("png", type=Path)
     s.add_argument("--size", default="1600x1000")
     s.add_argument("--tab", default=None, choices=TABS, help="tab to show (default: the recording's blueprint)")
-    r = sub.add_parser("inprocess", help="record an in-process lockstep run (cli.harness.simulate) to an .rrd")
+    r = sub.add_parser("inprocess", help="record an in-process lockstep run (snpid.cli.harness.simulate) to an .rrd")
     r.add_argument("scenario")
     r.add_argument("controller")
     r.add_argument("rrd", type=Path)
@@ -1316,8 +1316,8 @@ def _main(argv: Sequence[str] | None = None) -> int:
         print(tele.close().describe())
         return 0
     if a.cmd == "inprocess":  # a tool for docs/screenshots until `snpid run --mode inprocess --rrd` is wired
-        from cli.harness import simulate
-        from service.options import ControllerOptions
+        from snpid.cli.harness import simulate
+        from snpid.service.options import ControllerOptions
 
         opts = ControllerOptions(scenario=a.scenario, controller=a.controller, mode="inprocess")
         sim = simulate(opts)

@@ -25,24 +25,24 @@ import pytest
 import zenoh
 
 from conftest import REPO_ROOT
-from protocol import messages as msg
-from protocol.keys import Keys
-from protocol.session import SessionConfig, endpoint
+from snpid.protocol import messages as msg
+from snpid.protocol.keys import Keys
+from snpid.protocol.session import SessionConfig, endpoint
 
 KEYS = Keys("youbot")
 PY = sys.executable
 
 
 def plant_cmd(port: int, *args: str) -> list[str]:
-    return [PY, "-m", "plant_sim", "--port", str(port), *args]
+    return [PY, "-m", "snpid.plant_sim", "--port", str(port), *args]
 
 
 def controller_cmd(port: int, *args: str, scenario: str = "sinusoid") -> list[str]:
-    return [PY, "-m", "cli", "controller", scenario, "--port", str(port), "--controller", "pid", "--rerun", "off", "--quiet", *args]
+    return [PY, "-m", "snpid.cli", "controller", scenario, "--port", str(port), "--controller", "pid", "--rerun", "off", "--quiet", *args]
 
 
 def snpid_cmd(*args: str) -> list[str]:
-    return [PY, "-m", "cli", *args]
+    return [PY, "-m", "snpid.cli", *args]
 
 
 @dataclass
@@ -243,6 +243,6 @@ def command(seq: int, wheels: tuple[float, float, float, float] = (0.0, 0.0, 0.0
 
 def rerun_verify(path: Path) -> subprocess.CompletedProcess:
     """``rerun rrd verify PATH`` with the venv's rerun CLI."""
-    from service.telemetry import rerun_executable
+    from snpid.service.telemetry import rerun_executable
 
     return subprocess.run([rerun_executable(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)

@@ -1,4 +1,8 @@
-"""Shared test fixtures: the repository on sys.path, free ports, an env for subprocesses."""
+"""Shared test fixtures: free ports, an env for subprocesses.
+
+The suite tests the installed package (``pip install -e '.[test]'``, the README's set-up):
+``snpid`` must import from the environment, never from a path the tests add.
+"""
 
 from __future__ import annotations
 
@@ -11,8 +15,10 @@ from pathlib import Path
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-if str(REPO_ROOT) not in sys.path:  # the project is not installed in the venv
-    sys.path.insert(0, str(REPO_ROOT))
+try:
+    import snpid  # noqa: F401
+except ImportError:  # pragma: no cover - a set-up error, said once
+    raise SystemExit("snpid is not installed in this environment: run `pip install -e '.[test]'` first (README)") from None
 
 _handed_out: set[int] = set()
 
@@ -47,8 +53,7 @@ def free_ports() -> Callable[[int], list[int]]:
 
 @pytest.fixture
 def subprocess_env() -> dict[str, str]:
-    """The environment for ``python -m ...`` children: the repo on PYTHONPATH, unbuffered output."""
+    """The environment for ``python -m snpid...`` children: this one, with unbuffered output."""
     env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO_ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     env["PYTHONUNBUFFERED"] = "1"
     return env

@@ -23,8 +23,8 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from _snpid_procs import KEYS, clients, command, controller_cmd, plant_cmd, procs, wait_for  # noqa: F401 - fixtures
-from protocol import messages as msg
-from protocol.robot import PRESETS
+from snpid.protocol import messages as msg
+from snpid.protocol.robot import PRESETS
 
 pytestmark = pytest.mark.integration
 

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from plant_sim.base import RAD_PER_TICK, RAD_S_PER_RPM, KinematicBase
-from protocol.robot import PRESETS, MecanumKinematics, integrate_twist
+from snpid.plant_sim.base import RAD_PER_TICK, RAD_S_PER_RPM, KinematicBase
+from snpid.protocol.robot import PRESETS, MecanumKinematics, integrate_twist
 
 G = PRESETS["youbot"]
 UNLIMITED = PRESETS["paper-sim"]

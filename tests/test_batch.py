@@ -1,6 +1,6 @@
-"""service.batch: the vectorised batch path reproduces the scalar in-process run (correctness only, no timing).
+"""snpid.service.batch: the vectorised batch path reproduces the scalar in-process run (correctness only, no timing).
 
-Two levels of agreement with ``cli.harness.simulate`` (zero latency, ideal plant):
+Two levels of agreement with ``snpid.cli.harness.simulate`` (zero latency, ideal plant):
 
 * with the batch's elementary functions swapped for libm's (``math.exp`` etc.,
   what the scalar path calls), every error, command, wheel speed, true pose and
@@ -17,14 +17,14 @@ import math
 import numpy as np
 import pytest
 
-import service.batch as batch
-from cli.harness import simulate
-from plant_sim.node import PlantOptions
-from protocol.robot import integrate_twist as scalar_integrate_twist
-from service.batch import BatchKinematicPlant, build_cells, integrate_twist, make_batch_controller, simulate_batch
-from service.controllers import NonFiniteInput
-from service.options import ControllerOptions
-from service.scenarios import get_scenario
+import snpid.service.batch as batch
+from snpid.cli.harness import simulate
+from snpid.plant_sim.node import PlantOptions
+from snpid.protocol.robot import integrate_twist as scalar_integrate_twist
+from snpid.service.batch import BatchKinematicPlant, build_cells, integrate_twist, make_batch_controller, simulate_batch
+from snpid.service.controllers import NonFiniteInput
+from snpid.service.options import ControllerOptions
+from snpid.service.scenarios import get_scenario
 
 AXES = ("x", "y", "theta")
 
@@ -177,7 +177,7 @@ def test_integrate_twist_matches_scalar_both_branches(libm):
 
 
 def test_plant_starts_at_initial_pose_and_stays_without_command():
-    from protocol.robot import geometry
+    from snpid.protocol.robot import geometry
 
     p = BatchKinematicPlant(geometry("youbot"), 3, true_pose=True, initial_pose=(1.0, -2.0, 0.5))
     p.advance(np.zeros((4, 3)), 0.05)

@@ -1,6 +1,6 @@
 """Invalid CLI arguments and config files (issue 7): one line naming the bad value, exit code 2, no traceback.
 
-Each case is a real ``python -m cli ...`` process (``snpid``); they run a few at a time
+Each case is a real ``python -m snpid.cli ...`` process (``snpid``); they run a few at a time
 because most of their cost is the interpreter start. None of them may start a run: they
 fail in argument checking, before any process or Zenoh session is started.
 """
@@ -75,7 +75,7 @@ def test_bad_arguments_and_config_files_are_one_line_exit_2(tmp_path, subprocess
     todo = cases(tmp_path)
     failures = []
     for start in range(0, len(todo), 4):  # 4 at a time on 2 cores: interpreter start-up dominates
-        batch = [(args, needle, subprocess.Popen([sys.executable, "-m", "cli", *args], cwd=tmp_path, env=subprocess_env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)) for args, needle in todo[start : start + 4]]
+        batch = [(args, needle, subprocess.Popen([sys.executable, "-m", "snpid.cli", *args], cwd=tmp_path, env=subprocess_env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)) for args, needle in todo[start : start + 4]]
         for args, needle, proc in batch:
             try:
                 out, err = proc.communicate(timeout=60)
@@ -106,5 +106,5 @@ def test_good_csv_trajectory_is_accepted(tmp_path, subprocess_env) -> None:
     """The counterpart of the CSV cases above: the same format, valid, runs (in process, 1 s)."""
     path = tmp_path / "good.csv"
     path.write_text(GOOD_CSV)
-    proc = subprocess.run([sys.executable, "-m", "cli", "run", str(path), "--mode", "inprocess", "--rerun", "off", "--json", "--duration", "1"], cwd=REPO_ROOT, env=subprocess_env, capture_output=True, text=True, timeout=60)
+    proc = subprocess.run([sys.executable, "-m", "snpid.cli", "run", str(path), "--mode", "inprocess", "--rerun", "off", "--json", "--duration", "1"], cwd=REPO_ROOT, env=subprocess_env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr

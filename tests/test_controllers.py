@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from service.controllers import (
+from snpid.service.controllers import (
     AXES,
     CONTROLLERS,
     BpPidnn,
@@ -21,7 +21,7 @@ from service.controllers import (
     make_axis_controller,
     make_controllers,
 )
-from service.controllers.ekf_snpid import tanh_sech2
+from snpid.service.controllers.ekf_snpid import tanh_sech2
 
 NAMES = list(CONTROLLERS)
 SEEDED = [n for n, s in CONTROLLERS.items() if s.seeded]

@@ -36,9 +36,9 @@ def child_pids(parent_pid: int) -> dict[str, int]:
             cmd = child.cmdline()
         except psutil.NoSuchProcess:
             continue
-        if "plant_sim" in cmd:
+        if "snpid.plant_sim" in cmd:
             out["plant"] = child.pid
-        elif "controller" in cmd and "cli" in cmd:
+        elif "controller" in cmd and "snpid.cli" in cmd:
             out["controller"] = child.pid
     return out
 

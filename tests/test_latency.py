@@ -12,7 +12,7 @@ import math
 
 import pytest
 
-from plant_sim.latency import DeliveryQueue, LatencyModel, delay_summary, parse_duration
+from snpid.plant_sim.latency import DeliveryQueue, LatencyModel, delay_summary, parse_duration
 
 N = 20_000
 

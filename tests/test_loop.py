@@ -9,16 +9,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from plant_sim.latency import LatencyModel
-from plant_sim.youbot import YoubotPlant
-from protocol.messages import Odometry
-from protocol.robot import MecanumKinematics, geometry
-from service.controllers import make_controllers
-from service.lockstep import run_lockstep
-from service.loop import ControlLoop, LoopConfig
-from service.metrics import mad, mad_about_mean, overshoot, percent_error, rms
-from service.scenarios import SCENARIOS, CsvTrajectory, get_scenario, rose, sinusoid, trapezoid
-from service.scheduler import DeadlineScheduler
+from snpid.plant_sim.latency import LatencyModel
+from snpid.plant_sim.youbot import YoubotPlant
+from snpid.protocol.messages import Odometry, StepRequest
+from snpid.protocol.robot import MecanumKinematics, geometry
+from snpid.service.controllers import make_controllers
+from snpid.service.lockstep import run_lockstep
+from snpid.service.loop import ControlLoop, LoopConfig
+from snpid.service.metrics import mad, mad_about_mean, overshoot, percent_error, rms
+from snpid.service.scenarios import SCENARIOS, CsvTrajectory, get_scenario, rose, sinusoid, trapezoid
+from snpid.service.scheduler import DeadlineScheduler
 
 KIN = MecanumKinematics(geometry("paper-sim"))
 
@@ -111,13 +111,13 @@ def test_predictor_is_identity_without_delay_and_recovers_the_true_pose_with_del
     loop = ControlLoop(traj, make_controllers("pid", seed=0), KIN, LoopConfig(predictor=True, predict_delay=0.1))
     plant = YoubotPlant(geometry("paper-sim"), watchdog=None, cmd_latency=delay)
     predicted, actual = [], {}
-    reply = plant.lockstep_step.__self__.lockstep_step(__import__("protocol.messages").messages.StepRequest(0, 0.0, 0.0, None))
+    reply = plant.lockstep_step(StepRequest(0, 0.0, 0.0, None))
     odoms = reply.odometry
     for k in range(60):
         t = k * 0.05
         cmd, rec = loop.tick(t, odoms)
         predicted.append((t + 0.1, loop._predict(loop.last_odom, t)))
-        reply = plant.lockstep_step(__import__("protocol.messages").messages.StepRequest(k + 1, t, t + 0.05, cmd))
+        reply = plant.lockstep_step(StepRequest(k + 1, t, t + 0.05, cmd))
         odoms = reply.odometry
         actual[round(t + 0.05, 6)] = plant.true_pose
     errs = [np.subtract(p, actual[round(tp, 6)]) for tp, p in predicted[5:] if round(tp, 6) in actual]

@@ -1,4 +1,4 @@
-"""The plant as a real process (``python -m plant_sim``) driven from a real Zenoh session.
+"""The plant as a real process (``python -m snpid.plant_sim``) driven from a real Zenoh session.
 
 Each test picks its own free port, waits for the plant's liveliness token (not a
 sleep) and always kills the process at teardown. Timing tolerances are
@@ -25,11 +25,11 @@ import pytest
 import zenoh
 
 from conftest import REPO_ROOT
-from plant_sim.node import build_plant, parse_args
-from protocol import messages as msg
-from protocol.keys import Keys
-from protocol.robot import PRESETS, MecanumKinematics, integrate_twist
-from protocol.session import SessionConfig, open_session
+from snpid.plant_sim.node import build_plant, parse_args
+from snpid.protocol import messages as msg
+from snpid.protocol.keys import Keys
+from snpid.protocol.robot import PRESETS, MecanumKinematics, integrate_twist
+from snpid.protocol.session import SessionConfig, open_session
 
 pytestmark = pytest.mark.integration
 
@@ -101,7 +101,7 @@ def start_plant(free_ports, subprocess_env, tmp_path) -> Iterator[Callable[..., 
         err = tmp_path / f"plant-{port}.stderr"
         with open(err, "wb") as fh:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "plant_sim", "--port", str(port), *args],
+                [sys.executable, "-m", "snpid.plant_sim", "--port", str(port), *args],
                 cwd=REPO_ROOT,
                 env=subprocess_env,
                 stdin=subprocess.DEVNULL,
@@ -406,7 +406,7 @@ def test_clean_exit_on_signal_writes_status(start_plant, tmp_path, signum) -> No
 
 
 def test_bad_arguments_exit_2_with_one_line(subprocess_env) -> None:
-    r = subprocess.run([sys.executable, "-m", "plant_sim", "--latency", "fast"], cwd=REPO_ROOT, env=subprocess_env, capture_output=True, text=True, timeout=60)
+    r = subprocess.run([sys.executable, "-m", "snpid.plant_sim", "--latency", "fast"], cwd=REPO_ROOT, env=subprocess_env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "'fast'" in lines[0] and "Traceback" not in r.stderr
@@ -414,8 +414,8 @@ def test_bad_arguments_exit_2_with_one_line(subprocess_env) -> None:
 
 # ----------------------------------------------------------------------------- options (no process)
 def test_options_round_trip_through_argv_exactly() -> None:
-    from plant_sim.latency import LatencyModel
-    from plant_sim.node import PlantOptions
+    from snpid.plant_sim.latency import LatencyModel
+    from snpid.plant_sim.node import PlantOptions
 
     opts = PlantOptions(
         robot="bot-2",

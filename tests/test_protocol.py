@@ -10,9 +10,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from protocol import messages as m
-from protocol.keys import Keys, check_robot_id
-from protocol.robot import PRESETS, Geometry, MecanumKinematics, geometry, integrate_twist, wrap_angle
+from snpid.protocol import messages as m
+from snpid.protocol.keys import Keys, check_robot_id
+from snpid.protocol.robot import PRESETS, Geometry, MecanumKinematics, geometry, integrate_twist, wrap_angle
 
 finite = st.floats(min_value=-1e3, max_value=1e3, allow_nan=False, allow_infinity=False)
 angles = st.floats(min_value=-10.0, max_value=10.0, allow_nan=False)

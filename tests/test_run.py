@@ -18,16 +18,16 @@ import numpy as np
 import psutil
 import pytest
 
-from cli.harness import simulate
-from plant_sim.latency import LatencyModel
-from plant_sim.node import PlantOptions
-from service.options import ControllerOptions
+from snpid.cli.harness import simulate
+from snpid.plant_sim.latency import LatencyModel
+from snpid.plant_sim.node import PlantOptions
+from snpid.service.options import ControllerOptions
 
 pytestmark = pytest.mark.integration
 
 
 def snpid(args: list[str], env: dict[str, str], timeout: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "cli", *args], env=env, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([sys.executable, "-m", "snpid.cli", *args], env=env, capture_output=True, text=True, timeout=timeout)
 
 
 def results_of(proc: subprocess.CompletedProcess) -> dict:
@@ -95,11 +95,11 @@ def test_injected_latency_is_measured_back(free_port, subprocess_env) -> None:
 
 
 def test_killing_the_plant_stops_the_controller_with_a_clear_message(free_port, subprocess_env, tmp_path) -> None:
-    plant = subprocess.Popen([sys.executable, "-m", "plant_sim", "--port", str(free_port), "--geometry", "paper-sim"], env=subprocess_env, stderr=subprocess.PIPE, text=True)
+    plant = subprocess.Popen([sys.executable, "-m", "snpid.plant_sim", "--port", str(free_port), "--geometry", "paper-sim"], env=subprocess_env, stderr=subprocess.PIPE, text=True)
     out = tmp_path / "c.json"
     try:
         ctrl = subprocess.Popen(
-            [sys.executable, "-m", "cli", "controller", "sinusoid", "--controller", "pid", "--port", str(free_port), "--rerun", "off", "--out", str(out), "--duration", "30"],
+            [sys.executable, "-m", "snpid.cli", "controller", "sinusoid", "--controller", "pid", "--port", str(free_port), "--rerun", "off", "--out", str(out), "--duration", "30"],
             env=subprocess_env,
             stderr=subprocess.PIPE,
             text=True,
@@ -136,7 +136,7 @@ def test_inprocess_json_is_one_object_on_stdout(subprocess_env) -> None:
 def test_a_sigkilled_launcher_leaves_no_processes_behind(free_port, subprocess_env) -> None:
     """SIGKILL cannot be caught, so the children are tied to their parent (PR_SET_PDEATHSIG)."""
     launcher = subprocess.Popen(
-        [sys.executable, "-m", "cli", "run", "sinusoid", "--controller", "pid", "--duration", "60", "--rerun", "off", "--port", str(free_port)],
+        [sys.executable, "-m", "snpid.cli", "run", "sinusoid", "--controller", "pid", "--duration", "60", "--rerun", "off", "--port", str(free_port)],
         env=subprocess_env,
         stderr=subprocess.PIPE,
         text=True,

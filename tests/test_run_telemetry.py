@@ -17,7 +17,7 @@ pytestmark = pytest.mark.integration
 def test_a_real_run_records_every_tick(mode, tmp_path, free_port, subprocess_env) -> None:
     rrd = tmp_path / "run.rrd"
     proc = subprocess.run(
-        [sys.executable, "-m", "cli", "run", "rose", "--controller", "ekf-snpid", "--mode", mode, "--duration", "3", "--rerun", "off", "--rrd", str(rrd), "--json", "--series", "--port", str(free_port)],
+        [sys.executable, "-m", "snpid.cli", "run", "rose", "--controller", "ekf-snpid", "--mode", mode, "--duration", "3", "--rerun", "off", "--rrd", str(rrd), "--json", "--series", "--port", str(free_port)],
         env=subprocess_env,
         capture_output=True,
         text=True,

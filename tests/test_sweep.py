@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from cli import sweep as sw
+from snpid.cli import sweep as sw
 
 pytestmark = pytest.mark.integration
 
@@ -67,17 +67,17 @@ def test_sweep_cli_with_a_toml_config_and_bad_values(tmp_path, subprocess_env) -
     cfg = tmp_path / "grid.toml"
     cfg.write_text('scenarios = ["rose"]\ncontrollers = ["pid"]\nlatency = [0.0, 0.02]\nseeds = 1\nduration = 2.0\nengine = "inprocess"\ncrosscheck = 1\n')
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "cli", "sweep", "--config", str(cfg), "--out", str(out), "--json"], env=subprocess_env, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([sys.executable, "-m", "snpid.cli", "sweep", "--config", str(cfg), "--out", str(out), "--json"], env=subprocess_env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     report = json.loads(proc.stdout)
     assert report["runs"] == 2 and report["failed"] == 0
     assert "cross-check passed" in proc.stderr
     assert (out / "runs.csv").read_text().count("\n") == 3  # header + 2 rows
     for args, needle in ((["--loss", "1.5"], "--loss"), (["--latency", "-5ms"], "latency"), (["--controllers", "lqr"], "unknown controller 'lqr'")):
-        bad = subprocess.run([sys.executable, "-m", "cli", "sweep", "--config", str(cfg), "--out", str(out), *args], env=subprocess_env, capture_output=True, text=True, timeout=60)
+        bad = subprocess.run([sys.executable, "-m", "snpid.cli", "sweep", "--config", str(cfg), "--out", str(out), *args], env=subprocess_env, capture_output=True, text=True, timeout=60)
         assert bad.returncode == 2 and needle in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
     (tmp_path / "bad.toml").write_text("latencies = [1]\n")
-    bad = subprocess.run([sys.executable, "-m", "cli", "sweep", "--config", str(tmp_path / "bad.toml"), "--out", str(out)], env=subprocess_env, capture_output=True, text=True, timeout=60)
+    bad = subprocess.run([sys.executable, "-m", "snpid.cli", "sweep", "--config", str(tmp_path / "bad.toml"), "--out", str(out)], env=subprocess_env, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "unknown sweep key(s) latencies" in bad.stderr
 
 

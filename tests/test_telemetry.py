@@ -20,8 +20,8 @@ from pathlib import Path
 
 import pytest
 
-from service.records import TickRecord
-from service.telemetry import (
+from snpid.service.records import TickRecord
+from snpid.service.telemetry import (
     RunMeta,
     Telemetry,
     TelemetryOptions,
@@ -431,7 +431,7 @@ def test_log_plot_as_encoded_image(tmp_path: Path) -> None:
 
 
 def test_meta_from_a_mapping_with_geometry() -> None:
-    from protocol.robot import geometry
+    from snpid.protocol.robot import geometry
 
     m = RunMeta.coerce({"scenario": "s", "geometry": geometry("paper-exp"), "u_limits": {"x": 0.3, "y": None, "theta": 1.0}, "seed": 3})
     assert m.half_width == 0.10 and m.wheel_limit == pytest.approx(0.8 / 0.0475)

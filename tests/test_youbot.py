@@ -8,10 +8,10 @@ import math
 import msgpack
 import pytest
 
-from plant_sim.latency import LatencyModel
-from plant_sim.youbot import YoubotPlant, derive_seeds
-from protocol.messages import FLAG_LIMITED, FLAG_RESET, FLAG_TIMEOUT, StepRequest, WheelCommand, decode_step_reply, encode
-from protocol.robot import PRESETS, MecanumKinematics
+from snpid.plant_sim.latency import LatencyModel
+from snpid.plant_sim.youbot import YoubotPlant, derive_seeds
+from snpid.protocol.messages import FLAG_LIMITED, FLAG_RESET, FLAG_TIMEOUT, StepRequest, WheelCommand, decode_step_reply, encode
+from snpid.protocol.robot import PRESETS, MecanumKinematics
 
 G = PRESETS["youbot"]
 KIN = MecanumKinematics(G)

@@ -108,7 +108,7 @@ def main():
     # trapezoid, eq. 27
     print("\n### Trapezoid (u limit 0.3, 60 s): eq. (27) percent errors vs the package's PID and PID-AW, median over seeds\n")
     sys.path.insert(0, str(HERE.parents[1]))
-    from service.scenarios import SCENARIOS
+    from snpid.service.scenarios import SCENARIOS
 
     sc = SCENARIOS["trapezoid"]
     cfg = Cfg(scenario="trapezoid", duration=60.0)

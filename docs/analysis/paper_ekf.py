@@ -7,9 +7,9 @@
     /work/venv/bin/python docs/analysis/paper_ekf.py start      # Sec. 4.3: start at the origin or at the rose centre
     /work/venv/bin/python docs/analysis/paper_ekf.py all
 
-Each run is the package's own in-process lockstep run (``service.options.build_loop``
-+ ``plant_sim.youbot.YoubotPlant`` ideal plant, no latency, no watchdog +
-``service.lockstep.run_lockstep``), with the scenario duration overridden; metrics
+Each run is the package's own in-process lockstep run (``snpid.service.options.build_loop``
++ ``snpid.plant_sim.youbot.YoubotPlant`` ideal plant, no latency, no watchdog +
+``snpid.service.lockstep.run_lockstep``), with the scenario duration overridden; metrics
 are ``ControlLoop.metrics()`` (RMS, MAD = mean|e|, heading error wrapped). Seeds
 0-9. Failure: see ``run``. Output also goes to
 ``docs/analysis/results/ekf_<name>.md``.
@@ -30,11 +30,11 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from paper_sim import PUBLISHED  # noqa: E402
-from plant_sim.youbot import YoubotPlant  # noqa: E402
-from protocol.robot import geometry  # noqa: E402
-from service.controllers import CONTROLLERS  # noqa: E402
-from service.lockstep import run_lockstep  # noqa: E402
-from service.options import ControllerOptions, build_loop  # noqa: E402
+from snpid.plant_sim.youbot import YoubotPlant  # noqa: E402
+from snpid.protocol.robot import geometry  # noqa: E402
+from snpid.service.controllers import CONTROLLERS  # noqa: E402
+from snpid.service.lockstep import run_lockstep  # noqa: E402
+from snpid.service.options import ControllerOptions, build_loop  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "results"
 AX = ("x", "y", "theta")
@@ -258,7 +258,7 @@ def cmd_start():
           "u limit 0.3, experiment gains. *sat until*: last tick with |u| = 0.3 on any axis (PID-AW; the paper: "
           "\"reached the saturation limits in the first 4 seconds\").\n")
     from paper_sim import Cfg, errors, mad as _mad, package_triple, rms as _rms, simulate
-    from service.scenarios import SCENARIOS
+    from snpid.service.scenarios import SCENARIOS
 
     print("| scenario | start | controller | RMS x | RMS y | RMS θ | MAD x | MAD y | MAD θ | sat until |")
     print("|---|---|---|---|---|---|---|---|---|---|")

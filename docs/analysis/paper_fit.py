@@ -320,10 +320,10 @@ def cmd_diag():
 def cmd_check():
     print("## Check: this loop vs the package's run_lockstep (80 s)\n")
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-    from plant_sim.youbot import YoubotPlant
-    from protocol.robot import geometry
-    from service.lockstep import run_lockstep
-    from service.options import ControllerOptions, build_loop
+    from snpid.plant_sim.youbot import YoubotPlant
+    from snpid.protocol.robot import geometry
+    from snpid.service.lockstep import run_lockstep
+    from snpid.service.options import ControllerOptions, build_loop
 
     for scn in SCN:
         for ctrl, seed in (("pid", 0), ("ekf-snpid", 0), ("ekf-snpid", 3)):

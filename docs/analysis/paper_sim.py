@@ -33,13 +33,13 @@ ROOT = Path(__file__).resolve().parents[2]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from protocol.robot import integrate_twist  # noqa: E402
-from service import scenarios as S  # noqa: E402
+from snpid.protocol.robot import integrate_twist  # noqa: E402
+from snpid.service import scenarios as S  # noqa: E402
 
 T = 0.05
 
 # Published values, exactly as printed: one home, cli/paper.py
-from cli.paper import PUBLISHED  # noqa: E402,F401
+from snpid.cli.paper import PUBLISHED  # noqa: E402,F401
 
 TRAJ: dict[str, Callable[[float], tuple[float, float, float]]] = {
     "sinusoid": S.sinusoid,
@@ -122,7 +122,7 @@ def pid_triple(gainset=PID_SIM, **kw):
 
 
 def package_triple(name: str, params: dict | None = None, seed: int = 0):
-    from service.controllers import make_controllers
+    from snpid.service.controllers import make_controllers
 
     return [Wrapped(c) for c in make_controllers(name, params or {}, seed=seed)]
 

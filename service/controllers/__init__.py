@@ -4,7 +4,7 @@
 >>> cx.update(0.1)  # doctest: +SKIP
 
 Parameter values may be scalars or per-axis mappings ``{"x": .., "y": .., "theta": ..}``
-(see :func:`service.controllers.base.resolve`). Defaults are the paper's Sec. 4.1
+(see :func:`snpid.service.controllers.base.resolve`). Defaults are the paper's Sec. 4.1
 simulation values where the paper gives them, and our documented choices where
 it does not (docs/paper-notes-controllers.md). All laws are per step: no
 sampling time appears in them (pid-aw's ``period / tt`` ratio is the one place a
@@ -18,11 +18,11 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from service.controllers.base import AXES, AxisController, NonFiniteInput, check_finite, resolve
-from service.controllers.ekf_snpid import VARIANTS as EKF_VARIANTS
-from service.controllers.ekf_snpid import EkfSnpid
-from service.controllers.pid import Pid, PidAw
-from service.controllers.pidnn import BpPidnn, HrPidnn
+from snpid.service.controllers.base import AXES, AxisController, NonFiniteInput, check_finite, resolve
+from snpid.service.controllers.ekf_snpid import VARIANTS as EKF_VARIANTS
+from snpid.service.controllers.ekf_snpid import EkfSnpid
+from snpid.service.controllers.pid import Pid, PidAw
+from snpid.service.controllers.pidnn import BpPidnn, HrPidnn
 
 __all__ = [
     "AXES",

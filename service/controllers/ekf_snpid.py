@@ -91,7 +91,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from service.controllers.base import AxisController, check_finite, check_limit, check_triple
+from snpid.service.controllers.base import AxisController, check_finite, check_limit, check_triple
 
 E_MAX = 1e9  # |error| clip (m or rad): numerical guard only
 S_MAX = 1e15  # |integral| clip

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 
-from service.controllers.base import AxisController, check_finite, check_limit as _limit
+from snpid.service.controllers.base import AxisController, check_finite, check_limit as _limit
 
 E_MAX = 1e9
 S_MAX = 1e15

@@ -56,7 +56,7 @@ from typing import Sequence
 
 import numpy as np
 
-from service.controllers.base import AxisController, check_finite, check_limit as _limit, check_triple as _triple
+from snpid.service.controllers.base import AxisController, check_finite, check_limit as _limit, check_triple as _triple
 
 E_MAX = 1e9
 H_MAX = 1e15  # hidden-state / command clip

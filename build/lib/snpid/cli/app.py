@@ -1,0 +1,613 @@
+"""``snpid``: run EKF-SNPID and its baselines against an emulated youBot over Zenoh.
+
+Every command prints its results to stderr for people and, with ``--json``,
+exactly one JSON object to stdout for programs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from enum import Enum
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+
+from snpid.cli.common import CliError, fail, parse_params, probability, seconds
+
+app = typer.Typer(
+    name="snpid",
+    help=(
+        "EKF-SNPID (Hernandez-Barragan et al., Electronics 2020) and its baselines driving an emulated "
+        "KUKA youBot base over Eclipse Zenoh, with injectable latency, jitter and loss.\n\n"
+        "Start with `snpid scenarios`, then `snpid run sinusoid`."
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+class Mode(str, Enum):
+    realtime = "realtime"
+    lockstep = "lockstep"
+    inprocess = "inprocess"
+
+
+class JitterDist(str, Enum):
+    uniform = "uniform"
+    normal = "normal"
+    pareto = "pareto"
+
+
+class RerunMode(str, Enum):
+    auto = "auto"
+    spawn = "spawn"
+    connect = "connect"
+    serve = "serve"
+    off = "off"
+
+
+# --------------------------------------------------------------------------- option helpers
+def latency_models(
+    latency: str,
+    jitter: str,
+    jitter_dist: JitterDist,
+    loss: float,
+    burst_enter: float,
+    burst_exit: float,
+    burst_loss: float,
+    reorder: bool,
+    duplicate: float,
+    cmd_latency: str | None,
+    odom_latency: str | None,
+):
+    """The two directions' LatencyModel from the CLI flags (bare numbers are milliseconds)."""
+    from snpid.plant_sim.latency import LatencyModel, per_direction
+
+    jit = seconds(jitter, "--jitter", bare_unit="ms")
+    probability(loss, "--loss")
+    probability(burst_enter, "--burst-enter")
+    probability(burst_exit, "--burst-exit")
+    probability(burst_loss, "--burst-loss")
+    probability(duplicate, "--duplicate")
+    try:
+        common = LatencyModel(
+            delay=seconds(latency, "--latency", bare_unit="ms"),
+            jitter=jit,
+            jitter_dist=jitter_dist.value,
+            loss=loss,
+            burst_p_enter=burst_enter,
+            burst_p_exit=burst_exit,
+            burst_loss=burst_loss,
+            reorder=reorder,
+            duplicate=duplicate,
+        )
+        return per_direction(common, seconds(cmd_latency, "--cmd-latency", bare_unit="ms"), seconds(odom_latency, "--odom-latency", bare_unit="ms"))
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _print_metrics_table(results: dict[str, Any]) -> None:
+    m = results["metrics"]
+    err = sys.stderr.write
+    err(f"\n{results['scenario']['name']} / {results['controller']['name']} ({results['mode']}, seed {results['controller']['seed']}): {results['status']}")
+    if results.get("reason"):
+        err(f" - {results['reason']}")
+    err("\n")
+    err(f"  {'':16}{'x_e':>12}{'y_e':>12}{'theta_e':>12}\n")
+    for key in ("rms", "mad", "max_abs", "overshoot", "saturation_time"):
+        row = m.get(key, {})
+        err(f"  {key:16}" + "".join(f"{_fmt(row.get(a)):>12}" for a in ("x", "y", "theta")) + "\n")
+    t = results.get("timing", {})
+    lat = (t.get("command_latency") or {})
+    age = (t.get("odom_age") or {})
+    late = t.get("loop_lateness") or {}
+    err(f"  odometry age p50 {_ms(age.get('p50'))}, command latency p50 {_ms(lat.get('p50'))} p99 {_ms(lat.get('p99'))}")
+    if late:
+        err(f", loop lateness p50 {_ms(late.get('p50'))} p99 {_ms(late.get('p99'))} max {_ms(late.get('max'))}, deadline misses {t.get('deadline_misses')}")
+    err("\n")
+
+
+def _fmt(v: Any) -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.4e}"
+
+
+def _ms(v: Any) -> str:
+    return "-" if v is None else f"{1000 * v:.2f} ms"
+
+
+# --------------------------------------------------------------------------- commands
+@app.command("scenarios")
+def scenarios_cmd(json_out: bool = typer.Option(False, "--json", help="Print the registry as JSON on stdout.")) -> None:
+    """List the scenarios: trajectory, duration, geometry, saturation, and where in the paper each comes from."""
+    from snpid.service.scenarios import SCENARIOS
+
+    rows = [
+        {"name": s.name, "source": s.source, "duration": s.duration, "period": s.period, "geometry": s.geometry, "u_limit": s.u_limit, "description": s.description, "controllers": list(s.default_controllers)}
+        for s in SCENARIOS.values()
+    ]
+    if json_out:
+        print(json.dumps(rows))
+        return
+    for r in rows:
+        lim = "-" if r["u_limit"] is None else f"{r['u_limit']}"
+        print(f"{r['name']:14} {r['source']:22} {r['duration']:>5.0f} s  T={r['period']} s  {r['geometry']:10} limit {lim:5} {r['description']}")
+
+
+@app.command("controllers")
+def controllers_cmd(json_out: bool = typer.Option(False, "--json", help="Print the registry as JSON on stdout.")) -> None:
+    """List the controllers and their parameters with defaults (set with --param KEY=VALUE)."""
+    from snpid.service.controllers import CONTROLLERS
+
+    if json_out:
+        print(json.dumps({n: {"description": s.description, "defaults": s.defaults} for n, s in CONTROLLERS.items()}, default=str))
+        return
+    for name, spec in CONTROLLERS.items():
+        print(f"{name:10} {spec.description}")
+        for key, value in spec.defaults.items():
+            doc = spec.docs.get(key, "") if hasattr(spec, "docs") else ""
+            print(f"    {key:14} {json.dumps(value, default=str):30} {doc}")
+
+
+# Options shared by `run`, `controller` and `sweep`, declared once.
+A_SCENARIO = typer.Argument(..., help="Scenario name (see `snpid scenarios`) or a CSV file with columns t,x,y,theta.")
+O_CONTROLLER = typer.Option("ekf-snpid", "--controller", "-c", help="ekf-snpid, pid, pid-aw, bp-pidnn or hr-pidnn (see `snpid controllers`).")
+O_SEED = typer.Option(0, "--seed", help="Seeds the adaptive controllers' initial weights and the plant's latency, loss and noise.")
+O_DURATION = typer.Option(None, "--duration", help="Run length (e.g. 40, 40s, 1500ms; bare number = seconds). Default: the scenario's.")
+O_PARAM = typer.Option(None, "--param", "-p", help="Controller parameter KEY=VALUE (JSON value; per axis as {\"x\":..,\"y\":..,\"theta\":..}). Repeatable.")
+O_GEOMETRY = typer.Option(None, "--geometry", help="Robot preset: youbot, paper-sim, paper-exp. Default: the scenario's.")
+O_STALE = typer.Option("0.5s", "--stale-after", help="Odometry older than this is stale: command zero, freeze the controllers.")
+O_PREDICTOR = typer.Option(False, "--predictor/--no-predictor", help="Delay compensation: predict the pose over the measured delay before forming the error.")
+O_RERUN = typer.Option(RerunMode.auto, "--rerun", help="Telemetry to Rerun: auto (viewer if a display, else an .rrd), spawn, connect, serve, off.")
+O_RERUN_URL = typer.Option(None, "--rerun-url", help="Viewer URL for --rerun connect (e.g. rerun+http://127.0.0.1:9876/proxy).")
+O_RRD = typer.Option(None, "--rrd", help="Also save the recording to this .rrd file.")
+O_OUT = typer.Option(None, "--out", "-o", help="Write the results JSON here.")
+O_JSON = typer.Option(False, "--json", help="Print the results JSON (one object) on stdout; everything else goes to stderr.")
+O_ROBOT = typer.Option("youbot", "--robot", help="Robot id: keys live under snpid/<robot>/.")
+O_SERIES = typer.Option(False, "--series", help="Include the tracking samples (time, pose) in the results.")
+O_PREDICT_DELAY = typer.Option(None, "--predict-delay", help="Command delay the predictor assumes (bare number = seconds). Default: the measured median.")
+
+
+def _finish(results: dict[str, Any], out: Path | None, json_out: bool, code: int, quiet: bool = False) -> None:
+    """Write, print and exit: the common end of `run` and `controller`."""
+    if out is not None:
+        from snpid.service.results import write_results
+
+        write_results(out, results)
+    if not quiet:
+        _print_metrics_table(results)
+    if json_out:
+        from snpid.service.results import dumps
+
+        sys.stdout.write(dumps(results) + "\n")
+        sys.stdout.flush()
+    raise SystemExit(code)
+
+
+def controller_options(scenario: str, controller: str, mode: Mode, seed: int, duration: str | None, param: list[str] | None, geometry: str | None, stale_after: str, predictor: bool, predict_delay: str | None, robot: str, series: bool, **network: Any):
+    """``ControllerOptions`` from the flags `run` and `controller` share (strings parsed here), plus ``network`` fields."""
+    from snpid.service.options import ControllerOptions
+
+    return ControllerOptions(
+        scenario=scenario,
+        controller=controller,
+        params=parse_params(param),
+        seed=seed,
+        duration=seconds(duration, "--duration"),
+        geometry=geometry,
+        stale_after=seconds(stale_after, "--stale-after"),  # type: ignore[arg-type]
+        predictor=predictor,
+        predict_delay=seconds(predict_delay, "--predict-delay"),
+        mode=mode.value,
+        robot=robot,
+        series=series,
+        **network,
+    )
+
+
+@app.command("run")
+def run_cmd(
+    scenario: str = A_SCENARIO,
+    controller: str = O_CONTROLLER,
+    mode: Mode = typer.Option(Mode.realtime, "--mode", "-m", help="realtime: two processes, wall clock. lockstep: two processes, simulated time, reproducible. inprocess: no processes."),
+    seed: int = O_SEED,
+    duration: Optional[str] = O_DURATION,
+    param: Optional[list[str]] = O_PARAM,
+    latency: str = typer.Option("0", "--latency", help="One-way delay added in each direction (e.g. 50ms; bare number = ms). Round trip = 2x."),
+    jitter: str = typer.Option("0", "--jitter", help="Jitter scale of the delay (bare number = ms)."),
+    jitter_dist: JitterDist = typer.Option(JitterDist.uniform, "--jitter-dist", help="uniform: delay +- jitter; normal: sigma = jitter; pareto: heavy tail with scale jitter."),
+    loss: float = typer.Option(0.0, "--loss", help="Independent loss probability per message, each direction."),
+    burst_enter: float = typer.Option(0.0, "--burst-enter", help="Gilbert-Elliott: probability per message of entering the bad state."),
+    burst_exit: float = typer.Option(1.0, "--burst-exit", help="Gilbert-Elliott: probability per message of leaving the bad state."),
+    burst_loss: float = typer.Option(0.0, "--burst-loss", help="Gilbert-Elliott: loss probability in the bad state."),
+    reorder: bool = typer.Option(False, "--reorder/--fifo", help="Let jitter reorder messages (default: FIFO, a message never overtakes an earlier one)."),
+    duplicate: float = typer.Option(0.0, "--duplicate", help="Probability that a message is delivered twice."),
+    cmd_latency: Optional[str] = typer.Option(None, "--cmd-latency", help="Override --latency for commands (controller -> plant)."),
+    odom_latency: Optional[str] = typer.Option(None, "--odom-latency", help="Override --latency for odometry (plant -> controller)."),
+    geometry: Optional[str] = O_GEOMETRY,
+    motor_lag: str = typer.Option("0", "--motor-lag", help="First-order wheel motor time constant (bare number = ms)."),
+    odom_noise: float = typer.Option(0.0, "--odom-noise", help="Odometry noise, standard deviation per sample (m, rad)."),
+    watchdog: str = typer.Option("200ms", "--watchdog", help="Plant command watchdog: no command for this long stops the wheels."),
+    odom_rate: float = typer.Option(20.0, "--odom-rate", help="Plant odometry rate, Hz. In real time the plant's and the controller's clocks are not phase-aligned, so at 20 Hz the newest odometry is up to 50 ms old at a tick."),
+    stale_after: str = O_STALE,
+    predictor: bool = O_PREDICTOR,
+    predict_delay: Optional[str] = O_PREDICT_DELAY,
+    rerun: RerunMode = O_RERUN,
+    rerun_url: Optional[str] = O_RERUN_URL,
+    rrd: Optional[Path] = O_RRD,
+    out: Optional[Path] = O_OUT,
+    json_out: bool = O_JSON,
+    series: bool = O_SERIES,
+    port: int = typer.Option(0, "--port", help="Plant's Zenoh TCP port on 127.0.0.1 (0 = pick a free one)."),
+    robot: str = O_ROBOT,
+) -> None:
+    """Run one scenario and report RMS/MAD tracking errors, timing and counters.
+
+    In realtime and lockstep modes this starts a plant process and a controller process talking over Zenoh on loopback, forwards Ctrl-C to them, and always cleans them up.
+
+    Exit codes: 0 ok, 1 the run failed (the reason is printed and in the results), 2 bad arguments, 130 interrupted.
+    """
+    from snpid.plant_sim.node import PlantOptions
+    from snpid.service.options import ControllerOptions
+
+    try:
+        cmd_model, odom_model = latency_models(latency, jitter, jitter_dist, loss, burst_enter, burst_exit, burst_loss, reorder, duplicate, cmd_latency, odom_latency)
+        copts = controller_options(scenario, controller, mode, seed, duration, param, geometry, stale_after, predictor, predict_delay, robot, series, port=port if port else 7447)
+        copts.validate()
+        from snpid.cli.common import check_controller
+
+        check_controller(copts)  # a bad --param is a usage error here, not a traceback in the child
+        from snpid.cli.harness import plant_options_for
+
+        popts = plant_options_for(
+            copts,
+            PlantOptions(
+                motor_lag=seconds(motor_lag, "--motor-lag", bare_unit="ms"),
+                odom_noise=odom_noise,
+                watchdog=seconds(watchdog, "--watchdog", bare_unit="ms"),
+                odom_rate=odom_rate,
+                cmd_latency=cmd_model,
+                odom_latency=odom_model,
+            ),
+        )
+    except (CliError, ValueError) as exc:
+        fail(str(exc))
+
+    recording = default_recording(out, scenario, controller)
+    if mode == Mode.inprocess:
+        from snpid.cli.harness import simulate
+
+        sim = simulate(copts, popts)
+        results = sim.results
+        code = 0 if results["status"] == "ok" else 1
+        telemetry = open_telemetry(rerun, rerun_url, rrd, recording, copts)
+        if telemetry is not None:
+            telemetry.log_batch(sim.records)
+            telemetry.close()
+    else:
+        from snpid.cli.launch import run_networked
+
+        results, code = run_networked(copts, popts, port=port or None, rerun=rerun.value, rerun_url=rerun_url, rrd=rrd, default_rrd=recording)
+
+    _finish(results, out, json_out, code)
+
+
+@app.command("controller")
+def controller_cmd(
+    scenario: str = A_SCENARIO,
+    controller: str = O_CONTROLLER,
+    mode: Mode = typer.Option(Mode.realtime, "--mode", "-m", help="realtime (wall clock) or lockstep (the plant owns simulated time)."),
+    seed: int = O_SEED,
+    duration: Optional[str] = O_DURATION,
+    param: Optional[list[str]] = O_PARAM,
+    geometry: Optional[str] = O_GEOMETRY,
+    stale_after: str = O_STALE,
+    predictor: bool = O_PREDICTOR,
+    predict_delay: Optional[str] = O_PREDICT_DELAY,
+    port: int = typer.Option(7447, "--port", help="The plant's Zenoh TCP port."),
+    host: str = typer.Option("127.0.0.1", "--host", help="The plant's host (loopback unless you say otherwise)."),
+    listen_port: Optional[int] = typer.Option(None, "--listen-port", help="Also listen on 127.0.0.1:PORT, so tools can reach the controller."),
+    zenoh_config: Optional[Path] = typer.Option(None, "--zenoh-config", help="A Zenoh JSON5 config file that replaces the default session config (router, other host, TLS)."),
+    startup_timeout: str = typer.Option("10s", "--startup-timeout", help="Give up if the plant is not found within this time."),
+    plant_timeout: str = typer.Option("1s", "--plant-timeout", help="No odometry for this long: the plant is lost, stop."),
+    rerun: RerunMode = O_RERUN,
+    rerun_url: Optional[str] = O_RERUN_URL,
+    rrd: Optional[Path] = O_RRD,
+    out: Optional[Path] = O_OUT,
+    json_out: bool = O_JSON,
+    series: bool = O_SERIES,
+    robot: str = O_ROBOT,
+    log_level: str = typer.Option("info", "--log-level", help="debug, info, warning or error (to stderr)."),
+    quiet: bool = typer.Option(False, "--quiet", help="Do not print the metrics table (the launcher prints its own)."),
+    default_rrd: Optional[Path] = typer.Option(None, "--default-rrd", hidden=True, help="Where --rerun auto saves without a display."),
+) -> None:
+    """Run the controller alone against a plant elsewhere (started with `snpid plant`).
+
+    Waits for the plant's liveliness token and first odometry, runs the scenario, sends a zero command on exit, and writes the results (also on SIGINT/SIGTERM, marked interrupted).
+
+    Exit codes: 0 ok, 1 failed (e.g. plant lost), 2 bad arguments, 130 interrupted.
+    """
+    import logging
+
+    from snpid.service.node import ControllerNode, exit_code, install_signal_handlers
+    from snpid.service.options import ControllerOptions
+
+    logging.basicConfig(level=getattr(logging, log_level.upper(), logging.INFO), format="%(asctime)s %(name)s %(levelname)s: %(message)s", stream=sys.stderr)
+    if mode == Mode.inprocess:
+        fail("snpid controller runs against a plant process: use --mode realtime or lockstep (or `snpid run --mode inprocess`)")
+    try:
+        copts = controller_options(
+            scenario,
+            controller,
+            mode,
+            seed,
+            duration,
+            param,
+            geometry,
+            stale_after,
+            predictor,
+            predict_delay,
+            robot,
+            series,
+            port=port,
+            host=host,
+            listen_port=listen_port,
+            zenoh_config=str(zenoh_config) if zenoh_config else None,
+            startup_timeout=seconds(startup_timeout, "--startup-timeout"),  # type: ignore[arg-type]
+            plant_timeout=seconds(plant_timeout, "--plant-timeout"),  # type: ignore[arg-type]
+        ).validate()
+        from snpid.cli.common import check_controller
+
+        check_controller(copts)  # --param, --listen-port, --zenoh-config
+    except (CliError, ValueError, FileNotFoundError) as exc:
+        fail(str(exc))
+    telemetry = open_telemetry(rerun, rerun_url, rrd, default_rrd=default_rrd or default_recording(out, scenario, controller), copts=copts)
+    node = ControllerNode(copts, on_tick=telemetry.log_tick if telemetry else None, on_event=telemetry.log_event if telemetry else None)
+    install_signal_handlers(node)
+    try:
+        results = node.run()
+    finally:
+        if telemetry is not None:
+            telemetry.close()
+    _finish(results, out, json_out, exit_code(results), quiet=quiet)
+
+
+@app.command("plant", context_settings={"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []})
+def plant_cmd(ctx: typer.Context) -> None:
+    """Run the emulated youBot base alone (`snpid plant --help` for its options).
+
+    Listens on tcp/127.0.0.1:PORT, publishes odometry, takes wheel commands, and
+    applies the injected latency, jitter and loss to both directions.
+    """
+    from snpid.plant_sim.node import main as plant_main
+
+    raise SystemExit(plant_main(list(ctx.args), prog="snpid plant"))
+
+
+@app.command("paper")
+def paper_cmd(
+    scenarios: str = typer.Option("sinusoid,rose,trapezoid", "--scenarios", help="Comma-separated studies: sinusoid (Table 1), rose (Table 2), trapezoid (Fig. 17), exp-sinusoid, exp-rose (Tables 3-4, re-run in simulation)."),
+    seeds: int = typer.Option(10, "--seeds", help="Seeds per adaptive controller (their initial weights are random)."),
+    variants: bool = typer.Option(True, "--variants/--no-variants", help="Also run EKF-SNPID's 'safe' variant beside the literal 'paper' one."),
+    workers: int = typer.Option(1, "--workers", help="Processes to run the cells in."),
+    json_out: bool = O_JSON,
+    out: Optional[Path] = O_OUT,
+) -> None:
+    """Rerun the paper's simulation studies in process and print our RMS/MAD beside the published ones.
+
+    Every published parameter is used as printed; differences are reported, not tuned away
+    (docs/paper-notes.md explains them).
+    """
+    from snpid.cli.paper import STUDIES, format_study, run_study
+
+    names = [s.strip() for s in scenarios.split(",") if s.strip()]
+    unknown = [n for n in names if n not in STUDIES]
+    if unknown:
+        fail(f"--scenarios: unknown study {unknown[0]!r}; choose from {', '.join(STUDIES)}")
+    if seeds < 1:
+        fail(f"--seeds must be >= 1, got {seeds}")
+    study = run_study(names, seeds=seeds, variants={"ekf-snpid[safe]": {"variant": "safe"}} if variants else None, workers=max(1, workers))
+    sys.stderr.write(format_study(study) + "\n")
+    if out is not None:
+        from snpid.service.results import _clean, write_results
+
+        write_results(out, _clean(study))
+    if json_out:
+        from snpid.service.results import _clean
+
+        sys.stdout.write(json.dumps(_clean(study), allow_nan=False) + "\n")
+
+
+def _duration_list(text: str | None, what: str) -> list[float] | None:
+    """``0,10,25ms`` -> seconds; a unit on the last item applies to the bare numbers before it; no unit = ms."""
+    if text is None:
+        return None
+    items = [i.strip() for i in text.split(",") if i.strip()]
+    if not items:
+        raise CliError(f"{what}: empty list")
+    import re
+
+    unit = re.sub(r"^[0-9.eE+-]+", "", items[-1]) or "ms"
+    out = []
+    for item in items:
+        bare = re.fullmatch(r"[0-9.eE+-]+", item) is not None
+        out.append(seconds(item + unit if bare else item, what, bare_unit="ms"))
+    return out  # type: ignore[return-value]
+
+
+def _float_list(text: str | None, what: str) -> list[float] | None:
+    if text is None:
+        return None
+    try:
+        return [float(i) for i in text.split(",") if i.strip()]
+    except ValueError:
+        raise CliError(f"{what}: expected comma-separated numbers, got {text!r}") from None
+
+
+@app.command("sweep")
+def sweep_cmd(
+    out: Path = typer.Option(..., "--out", "-o", help="Folder for runs.jsonl, runs.csv, summary.json and the figures. Rerunning with the same folder resumes."),
+    config: Optional[Path] = typer.Option(None, "--config", help="A TOML file with any of the keys below (scenarios, controllers, latency, ...); flags override it."),
+    scenarios: Optional[str] = typer.Option(None, "--scenarios", help="Comma-separated scenarios. Default: sinusoid,rose."),
+    controllers: Optional[str] = typer.Option(None, "--controllers", help="Comma-separated controllers; NAME:key=value;key=value sets parameters, e.g. ekf-snpid:variant=\"safe\". Default: ekf-snpid,pid,pid-aw."),
+    latency: Optional[str] = typer.Option(None, "--latency", help="One-way delays, each direction, e.g. 0,10,25,50,100,200ms. Default: that list."),
+    jitter: Optional[str] = typer.Option(None, "--jitter", help="Jitter values, e.g. 0,5ms. Default: 0."),
+    loss: Optional[str] = typer.Option(None, "--loss", help="Loss probabilities, e.g. 0,0.05. Default: 0."),
+    predictor: Optional[str] = typer.Option(None, "--predictor", help="off, on or both: delay compensation in the grid. Default: off."),
+    seeds: Optional[int] = typer.Option(None, "--seeds", help="Seeds per cell (0..N-1). Default: 3."),
+    duration: Optional[str] = typer.Option(None, "--duration", help="Run length (bare number = seconds). Default: each scenario's."),
+    jitter_dist: Optional[JitterDist] = typer.Option(None, "--jitter-dist", help="uniform, normal or pareto. Default: uniform."),
+    engine: Optional[str] = typer.Option(None, "--engine", help="lockstep (processes over Zenoh, simulated time; default), realtime (processes, wall clock), inprocess (fast first look, cross-checked)."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Cells run in parallel (separate ports). Default: 2 (the cores here)."),
+    crosscheck: Optional[int] = typer.Option(None, "--crosscheck", help="With --engine inprocess: cells re-run over Zenoh; a mismatch is an error. Default: 2."),
+    threshold: Optional[float] = typer.Option(None, "--threshold", help="Position RMS (m) that defines the latency margin. Default: 0.05."),
+    motor_lag: Optional[str] = typer.Option(None, "--motor-lag", help="Plant realism in every cell: wheel motor time constant (bare number = ms). Default: 0."),
+    odom_noise: Optional[float] = typer.Option(None, "--odom-noise", help="Plant realism in every cell: odometry noise sigma (m, rad). Default: 0."),
+    bisect: bool = typer.Option(False, "--bisect", help="Also find each controller's latency margin by bisection (on the first scenario/jitter/loss, with --engine)."),
+    rrd: Optional[Path] = typer.Option(None, "--rrd", help="Also log the figures to this Rerun recording."),
+    json_out: bool = O_JSON,
+) -> None:
+    """Run a latency-injection grid: scenarios x controllers x latency x jitter x loss x seeds.
+
+    Each cell is a real plant and controller pair over Zenoh (lockstep by default), several in
+    parallel on separate ports. Writes one tidy row per run (runs.jsonl, runs.csv), a summary per
+    controller (median and IQR over seeds), the latency margin at which each controller's position
+    RMS passes --threshold, and PNG figures. An interrupted sweep resumes where it stopped.
+    """
+    import threading
+    from dataclasses import asdict, replace
+
+    from snpid.cli import sweep as sw
+    from snpid.service.results import _clean, write_results
+
+    try:
+        data = sw.load_toml(config) if config else {}
+        spec = sw.SweepSpec(**data)
+        pred = {"off": [False], "on": [True], "both": [False, True], None: None}
+        if predictor not in pred:
+            raise CliError(f"--predictor must be off, on or both, got {predictor!r}")
+        overrides = {
+            "scenarios": [x.strip() for x in scenarios.split(",") if x.strip()] if scenarios else None,
+            "controllers": [x.strip() for x in controllers.split(",") if x.strip()] if controllers else None,
+            "latency": _duration_list(latency, "--latency"),
+            "jitter": _duration_list(jitter, "--jitter"),
+            "loss": _float_list(loss, "--loss"),
+            "predictor": pred[predictor],
+            "seeds": seeds,
+            "duration": seconds(duration, "--duration"),
+            "jitter_dist": jitter_dist.value if jitter_dist else None,
+            "engine": engine,
+            "workers": workers,
+            "crosscheck": crosscheck,
+            "threshold": threshold,
+            "motor_lag": seconds(motor_lag, "--motor-lag", bare_unit="ms"),
+            "odom_noise": odom_noise,
+        }
+        spec = replace(spec, **{k: v for k, v in overrides.items() if v is not None}).validate()
+    except (CliError, sw.SweepError, ValueError, TypeError) as exc:
+        fail(str(exc))
+    total = len(spec.cells())
+    sys.stderr.write(f"snpid sweep: {total} runs ({spec.engine}, {spec.workers} in parallel) into {out}\n")
+    stop = threading.Event()
+    try:
+        rows = sw.run_sweep(spec, out, stop=stop)
+    except KeyboardInterrupt:
+        stop.set()
+        sys.stderr.write(f"snpid sweep: interrupted; finished runs are in {out / 'runs.jsonl'}; run the same command again to resume\n")
+        raise SystemExit(130)
+    keys = {c.key for c in spec.cells()}
+    rows = [r for r in rows if r["key"] in keys]
+    problems = []
+    if spec.engine == "inprocess" and spec.crosscheck > 0:
+        mismatches = sw.crosscheck(spec, rows, spec.crosscheck)
+        if mismatches:
+            problems.append(f"in-process and networked runs differ: {mismatches[:3]}")
+        else:
+            sys.stderr.write(f"snpid sweep: cross-check passed: {min(spec.crosscheck, len(rows))} cells re-run over Zenoh in lockstep gave identical metrics\n")
+    sw.write_csv(rows, out / "runs.csv")
+    entries = sw.summary(rows)
+    margins = sw.latency_margins(rows, spec.threshold)
+    if bisect:
+        for m in margins:
+            if m["scenario"] != spec.scenarios[0] or m["jitter"] != spec.jitter[0] or m["loss"] != spec.loss[0]:
+                continue
+            base = next(c for c in spec.cells() if c.scenario == m["scenario"] and c.controller == m["controller"] and c.jitter == m["jitter"] and c.loss == m["loss"])
+            m["bisected"] = sw.bisect_margin(base, spec.threshold, spec.seeds, spec.engine, hi=max(spec.latency) * 2 or 0.4)
+    figures = sw.plot(rows, out, spec.threshold)
+    report = _clean({"spec": asdict(spec), "runs": len(rows), "failed": sum(r["status"] != "ok" for r in rows), "summary": entries, "margins": margins, "figures": [str(p) for p in figures], "problems": problems})
+    write_results(out / "summary.json", report)
+    sys.stderr.write(sw.format_summary(entries, margins) + "\n")
+    for p in figures:
+        sys.stderr.write(f"figure: {p}\n")
+    if rrd is not None and figures:
+        from snpid.service.telemetry import Telemetry, TelemetryOptions
+
+        tel = Telemetry(TelemetryOptions(mode="off", rrd=rrd, recording_name=f"sweep-{out.name}"))
+        tel.start(None)
+        for p in figures:
+            tel.log_plot(p.stem, p)
+        tel.close()
+        sys.stderr.write(f"figures logged to {rrd} (snpid view {rrd})\n")
+    if json_out:
+        sys.stdout.write(json.dumps(report, allow_nan=False) + "\n")
+    if problems:
+        for p in problems:
+            print(f"snpid sweep: error: {p}", file=sys.stderr)
+        raise SystemExit(1)
+
+
+def open_telemetry(rerun: RerunMode, rerun_url: str | None, rrd: Path | None, default_rrd: Path | None, copts: Any):
+    """A started ``snpid.service.telemetry.Telemetry`` for these flags, or None for ``--rerun off`` without ``--rrd``."""
+    if rerun == RerunMode.off and rrd is None:
+        return None
+    from snpid.service.telemetry import RunMeta, Telemetry, TelemetryOptions
+
+    tel = Telemetry(TelemetryOptions(mode=rerun.value, url=rerun_url, rrd=rrd, default_rrd=default_rrd, recording_name=f"{copts.scenario}-{copts.controller}-seed{copts.seed}-{copts.mode}"))
+    tel.start(RunMeta.from_scenario(copts.resolved_scenario(), copts.controller))  # announces where it records
+    return tel
+
+
+def default_recording(out: Path | None, scenario: str, controller: str) -> Path:
+    """Where ``--rerun auto`` saves the recording without a display: beside the results, else in the current folder."""
+    if out is not None:
+        return out.with_suffix(".rrd")
+    stem = Path(scenario).stem if scenario.endswith(".csv") else scenario
+    return Path(f"snpid-{stem}-{controller}-{time.strftime('%Y%m%d-%H%M%S')}.rrd")
+
+
+@app.command("view")
+def view_cmd(path: Path = typer.Argument(..., help="A recording saved by --rrd or --rerun auto.")) -> None:
+    """Open a saved .rrd recording in the Rerun viewer (needs a display; otherwise prints how to open it elsewhere)."""
+    from snpid.service.telemetry import open_viewer
+
+    raise SystemExit(open_viewer(path))
+
+
+def main() -> None:
+    """Console entry point. Every usage error, typer's own too, is one line on stderr and exit code 2."""
+    try:
+        rv = app(standalone_mode=False)
+    except CliError as exc:
+        fail(str(exc))
+    except KeyboardInterrupt:
+        print("snpid: interrupted", file=sys.stderr)
+        raise SystemExit(130)
+    except Exception as exc:  # typer's usage errors (bad choice, not a number, unknown option): a box of lines otherwise
+        if getattr(exc, "exit_code", None) != 2 or not hasattr(exc, "format_message"):
+            raise
+        if type(exc).__name__ == "NoArgsIsHelpError":  # bare `snpid`: the help
+            exc.show()  # type: ignore[attr-defined]
+            raise SystemExit(2)
+        ctx = getattr(exc, "ctx", None)
+        hint = f" (see `{ctx.command_path} --help`)" if ctx is not None else ""
+        fail(" ".join(exc.format_message().split()) + hint)  # type: ignore[attr-defined]
+    if isinstance(rv, int) and rv:
+        raise SystemExit(rv)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,100 @@
+"""Small shared pieces of the CLI: argument parsing and one-line errors."""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import sys
+from typing import Any, NoReturn
+
+from snpid.plant_sim.latency import parse_duration
+
+
+class CliError(Exception):
+    """A bad argument or config value: printed as one line, exit code 2."""
+
+
+def fail(message: str, code: int = 2) -> NoReturn:
+    """Print ``snpid: error: message`` to stderr and exit with ``code``."""
+    print(f"snpid: error: {message}", file=sys.stderr)
+    raise SystemExit(code)
+
+
+def seconds(text: str | None, what: str, *, bare_unit: str = "s") -> float | None:
+    """Parse a duration (``50ms``, ``0.2s``, ``40``); a bare number is in ``bare_unit``."""
+    if text is None:
+        return None
+    raw = str(text).strip()
+    try:
+        if bare_unit == "s" and _is_number(raw):
+            value = float(raw)
+        else:
+            value = parse_duration(raw)
+    except ValueError as exc:
+        raise CliError(f"{what}: {exc}") from None
+    if not math.isfinite(value) or value < 0:
+        raise CliError(f"{what} must be a non-negative duration, got {text!r}")
+    return value
+
+
+def _is_number(raw: str) -> bool:
+    try:
+        float(raw)
+    except ValueError:
+        return False
+    return True
+
+
+def probability(value: float, what: str) -> float:
+    if not (0.0 <= value <= 1.0) or math.isnan(value):
+        raise CliError(f"{what} must be a probability in [0, 1], got {value}")
+    return value
+
+
+def parse_params(items: list[str] | None) -> dict[str, Any]:
+    """``KEY=VALUE`` pairs; VALUE is JSON (``0.3``, ``[0.1,0.01,0.1]``, ``{"x":1,"y":1,"theta":0.5}``) or a bare string."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise CliError(f"--param expects KEY=VALUE, got {item!r}")
+        key, _, raw = item.partition("=")
+        key = key.strip()
+        if not key:
+            raise CliError(f"--param has an empty key in {item!r}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        out[key] = value
+    return out
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free a moment ago (bind to 0 and read it back)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
+
+
+def check_zenoh_config(path: Any, what: str = "--zenoh-config") -> None:
+    """A Zenoh JSON5 config file must exist and parse (CliError naming it otherwise)."""
+    if path is None:
+        return
+    from pathlib import Path
+
+    p = Path(path)
+    if not p.is_file():
+        raise CliError(f"{what}: file not found: {str(p)!r}")
+    try:
+        import zenoh
+
+        zenoh.Config.from_file(str(p))
+    except Exception as exc:  # noqa: BLE001 - Zenoh's parse errors are multi-line ZErrors
+        first = " ".join(str(exc).split())[:300]
+        raise CliError(f"{what}: {str(p)!r} is not a valid Zenoh configuration: {first}") from None
+
+
+def check_controller(copts: Any) -> None:
+    """What ``ControllerOptions.validate`` (pure, no Zenoh) leaves to the CLI: the Zenoh config file parses."""
+    check_zenoh_config(copts.zenoh_config)

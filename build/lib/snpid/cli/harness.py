@@ -1,0 +1,86 @@
+"""The in-process harness: the controller's loop and the plant's model in one process.
+
+``simulate`` composes exactly the objects the two processes wrap —
+``snpid.service.options.build_loop`` and ``snpid.plant_sim.node.build_plant`` — and runs
+them on the lockstep schedule of ``snpid.service.lockstep``. It is what
+``snpid run --mode inprocess``, ``snpid paper`` and ``snpid sweep --engine
+inprocess`` run; a lockstep run over Zenoh gives the same trajectory.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable
+
+from snpid.plant_sim.node import PlantOptions, build_plant
+from snpid.service.lockstep import run_lockstep
+from snpid.service.loop import ControlLoop
+from snpid.service.options import ControllerOptions, build_loop, loop_results
+from snpid.service.records import TickRecord
+from snpid.service.scenarios import Scenario
+
+
+@dataclass
+class Simulation:
+    """What an in-process run leaves: the results object and, if kept, every tick."""
+
+    results: dict[str, Any]
+    loop: ControlLoop
+    scenario: Scenario
+    records: list[TickRecord] = field(default_factory=list)
+    true_poses: list[tuple[float, float, float]] = field(default_factory=list)
+
+
+def plant_options_for(controller: ControllerOptions, plant: PlantOptions | None = None) -> PlantOptions:
+    """Plant options matching a controller run: the scenario's geometry and initial pose, the run's seed and robot id.
+
+    The plant runs in lockstep for ``lockstep`` and ``inprocess`` runs, in real time otherwise.
+    """
+    scenario = controller.resolved_scenario()
+    base = plant if plant is not None else PlantOptions()
+    mode = "realtime" if controller.mode == "realtime" else "lockstep"
+    return base.replace(geometry=scenario.geometry, initial_pose=scenario.initial_pose, seed=controller.seed, mode=mode, robot=controller.robot)
+
+
+def simulate(
+    controller: ControllerOptions,
+    plant: PlantOptions | None = None,
+    *,
+    keep_records: bool = True,
+    on_tick: Callable[[TickRecord], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    series: bool = False,
+) -> Simulation:
+    """Run one scenario in process and return its results (schema ``snpid.results``)."""
+    controller.validate()
+    plant = plant_options_for(controller, plant)
+    loop, scenario = build_loop(controller, t_start=0.0)
+    model = build_plant(plant, t0=0.0)
+    records: list[TickRecord] = []
+    true_poses: list[tuple[float, float, float]] = []
+
+    def tick(record: TickRecord) -> None:
+        if keep_records:
+            records.append(record)
+            true_poses.append(model.true_pose)
+        if on_tick is not None:
+            on_tick(record)
+
+    wall0 = time.perf_counter()
+    done = run_lockstep(loop, scenario.steps, scenario.period, model.lockstep_step, on_tick=tick, should_stop=should_stop)
+    wall = time.perf_counter() - wall0
+    status = "ok" if done == scenario.steps else "interrupted"
+    controller = replace(controller, mode="inprocess")
+    results = loop_results(
+        controller,
+        loop,
+        scenario,
+        latency={"command": plant.cmd_latency.to_dict(), "odometry": plant.odom_latency.to_dict()},
+        plant_status=model.status(scenario.steps * scenario.period),
+        timing={"loop_lateness": None, "deadline_misses": 0, "wall_duration": wall, "ticks": done},
+        status=status,
+        reason=None if status == "ok" else f"stopped after {done} of {scenario.steps} ticks",
+        series=series,
+    )
+    return Simulation(results, loop, scenario, records, true_poses)

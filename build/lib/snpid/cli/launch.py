@@ -1,0 +1,217 @@
+"""Spawn and supervise a plant process and a controller process; always clean up.
+
+``run_networked`` is what ``snpid run --mode realtime|lockstep`` and the sweep's
+networked engine do: start ``python -m snpid.plant_sim`` listening on a free loopback
+port and ``python -m snpid.cli controller`` connected to it (start order does not
+matter: the controller waits for the plant's liveliness), forward SIGINT/SIGTERM
+to the controller so it writes its results, stop the plant, and return the
+controller's results with the plant's final status merged in. Every child is in
+its own session and is killed if it outlives its welcome, whatever happens.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal as signals
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from snpid.cli.common import free_port
+from snpid.plant_sim.node import PlantOptions
+from snpid.service.options import ControllerOptions
+from snpid.service.results import build_results, load_results
+
+log = logging.getLogger("snpid.launch")
+
+
+# A child must not outlive the launcher, even a SIGKILLed one (which forwards nothing):
+# on Linux each child starts through this shim, which asks the kernel for SIGTERM when
+# the launching thread dies (prctl PR_SET_PDEATHSIG, kept across exec) and then execs the
+# real command. SIGTERM makes the plant and the controller stop cleanly and write their files.
+_PDEATHSIG_SHIM = (
+    "import ctypes, os, signal, sys\n"
+    "ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))\n"
+    "if os.getppid() != int(sys.argv[1]):\n"
+    "    sys.exit(1)  # the launcher died before prctl\n"
+    "os.execv(sys.argv[2], sys.argv[2:])\n"
+)
+
+
+def _die_with_launcher(argv: list[str]) -> list[str]:
+    if not sys.platform.startswith("linux") or not argv or not os.path.isabs(argv[0]):
+        return argv
+    return [sys.executable, "-c", _PDEATHSIG_SHIM, str(os.getpid()), *argv]
+
+
+class Child:
+    """A supervised child process in its own session (on Linux, SIGTERMed if the launcher dies)."""
+
+    def __init__(self, name: str, argv: list[str], stderr: Any = None) -> None:
+        self.name = name
+        self.argv = argv
+        env = dict(os.environ)
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        self.proc = subprocess.Popen(_die_with_launcher(argv), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=stderr, start_new_session=True, env=env)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def poll(self) -> int | None:
+        return self.proc.poll()
+
+    def send(self, signum: int) -> None:
+        if self.proc.poll() is None:
+            try:
+                os.killpg(self.proc.pid, signum)
+            except ProcessLookupError:
+                pass
+
+    def stop(self, timeout: float = 5.0, signum: int = signals.SIGTERM) -> int:
+        """Signal, wait up to ``timeout``, then SIGKILL the whole process group."""
+        if self.proc.poll() is None:
+            self.send(signum)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                log.warning("%s (pid %d) ignored %s for %.0f s; killing it", self.name, self.proc.pid, signals.Signals(signum).name, timeout)
+                self.send(signals.SIGKILL)
+                self.proc.wait(5.0)
+        return self.proc.returncode
+
+
+def plant_argv(popts: PlantOptions, port: int, status_out: Path | None = None) -> list[str]:
+    """The command line of a plant process for these options."""
+    argv = [sys.executable, "-m", "snpid.plant_sim", *popts.to_argv(), "--port", str(port)]
+    if status_out is not None:
+        argv += ["--status-out", str(status_out)]
+    return argv
+
+
+def controller_argv(copts: ControllerOptions, port: int, out: Path, rerun: str = "off", rerun_url: str | None = None, rrd: Path | None = None, default_rrd: Path | None = None) -> list[str]:
+    """The command line of a controller process for these options."""
+    argv = [sys.executable, "-m", "snpid.cli", "controller", *copts.to_argv(), "--port", str(port), "--out", str(out), "--quiet"]
+    argv += ["--rerun", rerun]
+    if rerun_url:
+        argv += ["--rerun-url", rerun_url]
+    if rrd is not None:
+        argv += ["--rrd", str(rrd)]
+    if default_rrd is not None:
+        argv += ["--default-rrd", str(default_rrd)]
+    return argv
+
+
+def _failed(copts: ControllerOptions, reason: str) -> dict[str, Any]:
+    return build_results(
+        mode=copts.mode,
+        scenario={"name": copts.scenario},
+        controller={"name": copts.controller, "seed": copts.seed, "params": copts.params},
+        loop={},
+        latency={},
+        metrics={"rms": {"x": None, "y": None, "theta": None}, "mad": {"x": None, "y": None, "theta": None}},
+        timing={},
+        counters={},
+        status="failed",
+        reason=reason,
+    )
+
+
+def run_networked(
+    copts: ControllerOptions,
+    popts: PlantOptions,
+    *,
+    port: int | None = None,
+    rerun: str = "off",
+    rerun_url: str | None = None,
+    rrd: Path | None = None,
+    default_rrd: Path | None = None,
+    workdir: Path | None = None,
+    stderr: Any = None,
+    handle_signals: bool = True,
+    stop: threading.Event | None = None,
+) -> tuple[dict[str, Any], int]:
+    """Run one scenario as two processes over Zenoh; return ``(results, exit_code)``.
+
+    ``stop``: setting it interrupts the run like Ctrl-C (the controller still writes its results).
+    """
+    from snpid.cli.harness import plant_options_for
+
+    port = port or free_port()
+    copts = ControllerOptions(**{**copts.to_dict(), "port": port})
+    popts = plant_options_for(copts, popts)
+    workdir = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="snpid-run-"))
+    workdir.mkdir(parents=True, exist_ok=True)
+    results_path = workdir / "controller.json"
+    status_path = workdir / "plant-status.json"
+    scenario = copts.resolved_scenario()
+    budget = copts.startup_timeout + (scenario.duration + 15.0 if copts.mode == "realtime" else 2.0 * scenario.duration + 60.0)
+
+    interrupted: list[int] = []
+    previous: dict[int, Any] = {}
+    if handle_signals and threading.current_thread() is threading.main_thread():
+        def on_signal(signum: int, _frame: Any) -> None:
+            interrupted.append(signum)
+
+        for sig in (signals.SIGINT, signals.SIGTERM):
+            previous[sig] = signals.signal(sig, on_signal)
+
+    plant = controller = None
+    forwarded = False
+    timed_out = False
+    try:
+        plant = Child("plant", plant_argv(popts, port, status_path), stderr=stderr)
+        controller = Child("controller", controller_argv(copts, port, results_path, rerun, rerun_url, rrd, default_rrd), stderr=stderr)
+        deadline = time.monotonic() + budget
+        plant_exit_logged = False
+        while controller.poll() is None:
+            if stop is not None and stop.is_set() and not interrupted:
+                interrupted.append(signals.SIGINT)
+            if interrupted and not forwarded:
+                controller.send(interrupted[0])  # the signal received, so the results name it
+                forwarded = True
+            if plant.poll() is not None and not plant_exit_logged:
+                log.warning("plant process exited early with code %s", plant.poll())
+                plant_exit_logged = True
+            if time.monotonic() > deadline:
+                timed_out = True
+                log.error("controller did not finish within %.0f s; stopping it", budget)
+                controller.stop(timeout=5.0, signum=signals.SIGINT)
+                break
+            time.sleep(0.02)
+    finally:
+        for child in (controller, plant):
+            if child is not None:
+                child.stop(timeout=5.0)
+        for sig, handler in previous.items():
+            signals.signal(sig, handler)
+
+    ctrl_code = controller.proc.returncode if controller is not None else None
+    try:
+        results = load_results(results_path)
+    except (OSError, ValueError) as exc:
+        reason = f"controller exited with code {ctrl_code} and left no results ({exc})"
+        if timed_out:
+            reason = f"controller did not finish within {budget:.0f} s"
+        results = _failed(copts, reason)
+    if timed_out and results.get("status") == "ok":
+        results["status"], results["reason"] = "failed", f"controller did not finish within {budget:.0f} s"
+    if interrupted and results.get("status") == "ok":
+        results["status"], results["reason"] = "interrupted", f"{signals.Signals(interrupted[0]).name} received"
+    # the plant's own final word, for the counters the controller could not ask for
+    try:
+        final_status = json.loads(status_path.read_text())
+        results.setdefault("counters", {})["plant_final"] = final_status.get("counters", final_status)
+        if not results.get("applied_delays"):
+            results["applied_delays"] = final_status.get("latency", {})
+    except (OSError, ValueError):
+        pass
+    results["processes"] = {"controller_exit": ctrl_code, "plant_exit": plant.proc.returncode if plant is not None else None, "port": port, "workdir": str(workdir)}
+    code = {"ok": 0, "interrupted": 130}.get(results.get("status"), 1)
+    return results, code

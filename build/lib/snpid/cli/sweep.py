@@ -1,0 +1,530 @@
+"""``snpid sweep``: latency-injection experiments over a grid, the study the paper left as future work.
+
+A sweep is the product of scenarios x controllers x latency x jitter x loss x
+predictor x seeds. Each cell is one run (``Cell``): by default a real plant and
+controller pair over Zenoh in lockstep (``engine="lockstep"``), or in real time,
+or the in-process harness (``engine="inprocess"``) for a fast first look, in
+which case a sample of cells is re-run over Zenoh and any mismatch is an error.
+
+Results are tidy: one row per run in ``runs.jsonl`` (appended as cells finish,
+so an interrupted sweep resumes where it stopped) and ``runs.csv``; a summary per
+controller (median and interquartile range over seeds) and PNG figures (RMS
+against latency with the spread over seeds; the latency margin at which the
+position error passes a threshold) in ``DIR``.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import itertools
+import json
+import math
+import sys
+import threading
+import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from snpid.plant_sim.latency import LatencyModel
+from snpid.plant_sim.node import PlantOptions
+from snpid.service.controllers import CONTROLLERS
+from snpid.service.metrics import diverged, summarize
+from snpid.service.options import ControllerOptions
+from snpid.service.scenarios import get_scenario
+
+ENGINES = ("lockstep", "realtime", "inprocess")
+AXES = ("x", "y", "theta")
+
+
+class SweepError(ValueError):
+    """A bad sweep specification (printed as one line, exit code 2)."""
+
+
+# --------------------------------------------------------------------------- the grid
+def parse_controller(spec: str) -> tuple[str, str, dict[str, Any]]:
+    """``NAME`` or ``NAME:key=value;key=value`` -> (label, name, params). Values are JSON or strings."""
+    name, _, rest = spec.partition(":")
+    name = name.strip()
+    if name not in CONTROLLERS:
+        raise SweepError(f"unknown controller {name!r} in --controllers; choose from {', '.join(CONTROLLERS)}")
+    params: dict[str, Any] = {}
+    for item in filter(None, (p.strip() for p in rest.split(";"))):
+        key, eq, raw = item.partition("=")
+        if not eq:
+            raise SweepError(f"controller parameter {item!r} in {spec!r} is not KEY=VALUE")
+        try:
+            params[key.strip()] = json.loads(raw)
+        except json.JSONDecodeError:
+            params[key.strip()] = raw.strip()
+    label = name if not params else f"{name}[{','.join(f'{k}={v}' for k, v in sorted(params.items()))}]"
+    return label, name, params
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One run of the grid. Times in seconds."""
+
+    scenario: str
+    controller: str  # label, e.g. "ekf-snpid[variant=safe]"
+    name: str  # registry name
+    params: tuple[tuple[str, Any], ...]
+    latency: float
+    jitter: float
+    loss: float
+    predictor: bool
+    seed: int
+    duration: float | None
+    jitter_dist: str = "uniform"
+    motor_lag: float = 0.0
+    odom_noise: float = 0.0
+
+    @property
+    def key(self) -> str:
+        """A stable identity (for resume): everything that defines the run."""
+        fields = [self.scenario, self.controller, self.latency, self.jitter, self.jitter_dist, self.loss, self.predictor, self.seed, self.duration]
+        if self.motor_lag or self.odom_noise:  # (keys of sweeps made before these existed stay valid)
+            fields += [self.motor_lag, self.odom_noise]
+        blob = json.dumps(fields, sort_keys=True)
+        return hashlib.sha1(blob.encode()).hexdigest()[:16]
+
+    def latency_model(self) -> LatencyModel:
+        return LatencyModel(delay=self.latency, jitter=self.jitter, jitter_dist=self.jitter_dist, loss=self.loss)
+
+    def options(self, engine: str) -> tuple[ControllerOptions, PlantOptions]:
+        mode = "inprocess" if engine == "inprocess" else engine
+        copts = ControllerOptions(scenario=self.scenario, controller=self.name, params=dict(self.params), seed=self.seed, duration=self.duration, predictor=self.predictor, mode=mode, stale_after=max(0.5, 4 * (self.latency + 2 * self.jitter)))
+        model = self.latency_model()
+        return copts, PlantOptions(cmd_latency=model, odom_latency=model, motor_lag=self.motor_lag, odom_noise=self.odom_noise)
+
+
+@dataclass
+class SweepSpec:
+    """The grid and how to run it (CLI flags or a TOML file with the same keys)."""
+
+    scenarios: list[str] = field(default_factory=lambda: ["sinusoid", "rose"])
+    controllers: list[str] = field(default_factory=lambda: ["ekf-snpid", "pid", "pid-aw"])
+    latency: list[float] = field(default_factory=lambda: [0.0, 0.01, 0.025, 0.05, 0.1, 0.2])
+    jitter: list[float] = field(default_factory=lambda: [0.0])
+    loss: list[float] = field(default_factory=lambda: [0.0])
+    predictor: list[bool] = field(default_factory=lambda: [False])
+    seeds: int = 3
+    duration: float | None = None
+    jitter_dist: str = "uniform"
+    engine: str = "lockstep"
+    workers: int = 2
+    crosscheck: int = 2
+    threshold: float = 0.05
+    motor_lag: float = 0.0  # plant realism, the same in every cell: wheel motor time constant, s
+    odom_noise: float = 0.0  # odometry noise sigma per sample, m and rad
+
+    def validate(self) -> "SweepSpec":
+        if self.engine not in ENGINES:
+            raise SweepError(f"--engine must be one of {', '.join(ENGINES)}, got {self.engine!r}")
+        for s in self.scenarios:
+            try:
+                get_scenario(s)
+            except ValueError as exc:
+                raise SweepError(str(exc)) from None
+        for c in self.controllers:
+            _label, name, params = parse_controller(c)
+            try:  # a bad parameter fails here, once, not in every cell
+                ControllerOptions(scenario=self.scenarios[0], controller=name, params=params).validate()
+            except ValueError as exc:
+                raise SweepError(f"--controllers {c!r}: {exc}") from None
+        for name, values in (("latency", self.latency), ("jitter", self.jitter)):
+            for v in values:
+                if not (math.isfinite(v) and v >= 0):
+                    raise SweepError(f"--{name} values must be >= 0 s, got {v}")
+        for v in self.loss:
+            if not (0.0 <= v <= 1.0):
+                raise SweepError(f"--loss values must be probabilities in [0, 1], got {v}")
+        if self.seeds < 1:
+            raise SweepError(f"--seeds must be >= 1, got {self.seeds}")
+        if self.workers < 1:
+            raise SweepError(f"--workers must be >= 1, got {self.workers}")
+        if self.duration is not None and not (self.duration > 0):
+            raise SweepError(f"--duration must be > 0, got {self.duration}")
+        if not (self.motor_lag >= 0 and self.odom_noise >= 0):
+            raise SweepError(f"motor_lag and odom_noise must be >= 0, got {self.motor_lag}, {self.odom_noise}")
+        if not (self.threshold > 0):
+            raise SweepError(f"--threshold must be > 0 m, got {self.threshold}")
+        LatencyModel(jitter_dist=self.jitter_dist)
+        return self
+
+    def cells(self) -> list[Cell]:
+        out = []
+        for scenario, spec, latency, jitter, loss, predictor, seed in itertools.product(self.scenarios, self.controllers, self.latency, self.jitter, self.loss, self.predictor, range(self.seeds)):
+            label, name, params = parse_controller(spec)
+            if predictor:
+                label += "+predictor"
+            out.append(Cell(scenario, label, name, tuple(sorted(params.items())), latency, jitter, loss, predictor, seed, self.duration, self.jitter_dist, self.motor_lag, self.odom_noise))
+        return out
+
+
+# --------------------------------------------------------------------------- running cells
+def row_of(cell: Cell, results: dict[str, Any], engine: str, wall: float) -> dict[str, Any]:
+    """One tidy row: the cell's parameters, the metrics, the measured delays."""
+    m = results.get("metrics", {})
+    t = results.get("timing", {}) or {}
+    applied = results.get("applied_delays", {}) or {}
+    row: dict[str, Any] = {
+        "key": cell.key,
+        "scenario": cell.scenario,
+        "controller": cell.controller,
+        "predictor": cell.predictor,
+        "latency": cell.latency,
+        "jitter": cell.jitter,
+        "jitter_dist": cell.jitter_dist,
+        "loss": cell.loss,
+        "motor_lag": cell.motor_lag,
+        "odom_noise": cell.odom_noise,
+        "seed": cell.seed,
+        "engine": engine,
+        "status": results.get("status"),
+        "reason": results.get("reason"),
+    }
+    for measure in ("rms", "mad", "max_abs", "final_abs", "saturation_time"):
+        for axis in AXES:
+            row[f"{measure}_{axis}"] = (m.get(measure) or {}).get(axis)
+    rx, ry = row["rms_x"], row["rms_y"]
+    row["rms_position"] = None if rx is None or ry is None else math.hypot(rx, ry)
+    row["diverged"] = diverged(m)
+    for name, dist in (("cmd_latency", t.get("command_latency")), ("odom_age", t.get("odom_age"))):
+        for q in ("p50", "p99"):
+            row[f"{name}_{q}"] = (dist or {}).get(q)
+    for direction in ("cmd", "odom"):
+        st = applied.get(direction) or {}
+        d = st.get("delay") or {}
+        row[f"applied_{direction}_mean"] = d.get("mean")
+        row[f"applied_{direction}_p50"] = d.get("p50")
+        row[f"applied_{direction}_p99"] = d.get("p99")
+        row[f"{direction}_lost"] = st.get("lost")
+    row["stale_ticks"] = (results.get("counters", {}).get("controller") or {}).get("stale_ticks")
+    row["wall"] = wall
+    return row
+
+
+def run_cell(cell: Cell, engine: str, stop: threading.Event | None = None) -> dict[str, Any]:
+    """Run one cell with ``engine``; return its row."""
+    copts, popts = cell.options(engine)
+    t0 = time.perf_counter()
+    if engine == "inprocess":
+        from snpid.cli.harness import simulate
+
+        results = simulate(copts, popts, keep_records=False).results
+    else:
+        from snpid.cli.launch import run_networked
+
+        results, _code = run_networked(copts, popts, rerun="off", handle_signals=False, stop=stop, stderr=_quiet_stderr())
+    return row_of(cell, results, engine, time.perf_counter() - t0)
+
+
+def _inprocess_worker(args: tuple[Cell, str]) -> dict[str, Any]:
+    return run_cell(*args)
+
+
+def _quiet_stderr():
+    import subprocess
+
+    return subprocess.DEVNULL
+
+
+def load_rows(path: Path) -> list[dict[str, Any]]:
+    """The rows of a ``runs.jsonl``, skipping a torn last line (a sweep killed mid-write)."""
+    rows = []
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return rows
+
+
+class Progress:
+    """A one-line progress bar with an estimate of the time left, on stderr."""
+
+    def __init__(self, total: int, done: int = 0) -> None:
+        self.total, self.done, self.start, self.fresh = total, done, time.monotonic(), 0
+
+    def tick(self, row: dict[str, Any]) -> None:
+        self.done += 1
+        self.fresh += 1
+        elapsed = time.monotonic() - self.start
+        left = (self.total - self.done) * elapsed / self.fresh if self.fresh else math.nan
+        width = 30
+        filled = int(width * self.done / max(1, self.total))
+        sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total}  eta {_hms(left)}  last: {row['scenario']} {row['controller']} {1000 * row['latency']:.0f} ms seed {row['seed']} {row['status']}   ")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        sys.stderr.write("\n")
+
+
+def _hms(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "?"
+    seconds = int(seconds)
+    return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
+
+
+def run_sweep(spec: SweepSpec, out: Path, stop: threading.Event | None = None, progress: bool = True) -> list[dict[str, Any]]:
+    """Run every cell not already in ``out/runs.jsonl``; return all rows (old and new)."""
+    spec.validate()
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "sweep.json").write_text(json.dumps(asdict(spec), indent=2) + "\n")
+    jsonl = out / "runs.jsonl"
+    loaded = load_rows(jsonl)
+    rows = [r for r in loaded if r.get("status") == "ok"]
+    if len(rows) != len(loaded) or (jsonl.exists() and not jsonl.read_text().endswith("\n") and loaded):
+        # compact: drop failed rows (they run again) and a torn last line, so the file stays one row per run
+        tmp = jsonl.with_suffix(".jsonl.tmp")
+        tmp.write_text("".join(json.dumps(r, allow_nan=False, default=_json_default) + "\n" for r in rows))
+        tmp.replace(jsonl)
+    done = {r["key"] for r in rows if r.get("status") == "ok"}  # failed cells are retried on resume
+    todo = [c for c in spec.cells() if c.key not in done]
+    bar = Progress(len(spec.cells()), len(spec.cells()) - len(todo)) if progress else None
+    stop = stop or threading.Event()
+    lock = threading.Lock()
+
+    def record(row: dict[str, Any]) -> None:
+        if row.get("status") == "interrupted":
+            return  # not recorded: a resumed sweep runs it again
+        with lock, jsonl.open("a") as handle:
+            handle.write(json.dumps(row, allow_nan=False, default=_json_default) + "\n")
+            handle.flush()
+        rows.append(row)
+        if bar is not None:
+            bar.tick(row)
+
+    workers = max(1, min(spec.workers, len(todo) or 1))
+    pool: Any = ProcessPoolExecutor(max_workers=workers) if spec.engine == "inprocess" else ThreadPoolExecutor(max_workers=workers)
+    pending: set[Future] = set()
+    queue = iter(todo)
+    try:
+        with pool:
+            while True:
+                while not stop.is_set() and len(pending) < 2 * workers:
+                    cell = next(queue, None)
+                    if cell is None:
+                        break
+                    fut = pool.submit(_inprocess_worker, (cell, spec.engine)) if spec.engine == "inprocess" else pool.submit(run_cell, cell, spec.engine, stop)
+                    pending.add(fut)
+                if not pending:
+                    break
+                finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    record(fut.result())
+    except KeyboardInterrupt:
+        stop.set()
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    return rows
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    raise TypeError(f"not JSON: {obj!r}")
+
+
+def crosscheck(spec: SweepSpec, rows: list[dict[str, Any]], n: int) -> list[dict[str, Any]]:
+    """Re-run ``n`` in-process cells over Zenoh in lockstep; return the mismatches (empty = all equal)."""
+    cells = {c.key: c for c in spec.cells()}
+    ok = [r for r in rows if r["engine"] == "inprocess" and r["key"] in cells and r["status"] == "ok"]
+    if not ok or n <= 0:
+        return []
+    picks = [ok[i] for i in np.linspace(0, len(ok) - 1, num=min(n, len(ok)), dtype=int)]
+    mismatches = []
+    for row in picks:
+        net = run_cell(cells[row["key"]], "lockstep")
+        for col in (f"{m}_{a}" for m in ("rms", "mad") for a in AXES):
+            a, b = row[col], net[col]
+            if a is None or b is None or abs(a - b) > 1e-9 * max(1.0, abs(a)):
+                mismatches.append({"key": row["key"], "column": col, "inprocess": a, "lockstep": b})
+    return mismatches
+
+
+# --------------------------------------------------------------------------- reports
+def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
+    columns = list(dict.fromkeys(k for r in rows for k in r))
+    with path.open("w", newline="") as handle:
+        w = csv.DictWriter(handle, fieldnames=columns)
+        w.writeheader()
+        for r in rows:
+            w.writerow(r)
+
+
+def group(rows: Iterable[dict[str, Any]], keys: tuple[str, ...]) -> dict[tuple, list[dict[str, Any]]]:
+    out: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        out.setdefault(tuple(r[k] for k in keys), []).append(r)
+    return out
+
+
+def summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per (scenario, controller, latency, jitter, loss): median and IQR over seeds, divergence count."""
+    out = []
+    for (scenario, controller, latency, jitter, loss), rs in sorted(group(rows, ("scenario", "controller", "latency", "jitter", "loss")).items(), key=lambda kv: tuple(str(v) if isinstance(v, str) else v for v in kv[0])):
+        entry: dict[str, Any] = {"scenario": scenario, "controller": controller, "latency": latency, "jitter": jitter, "loss": loss, "runs": len(rs), "diverged": sum(bool(r["diverged"]) for r in rs)}
+        for col in ("rms_x", "rms_y", "rms_theta", "rms_position", "cmd_latency_p50", "odom_age_p50"):
+            entry[col] = summarize([r[col] for r in rs if r[col] is not None and not r["diverged"]])
+        out.append(entry)
+    return out
+
+
+def _crossing(xs: list[float], ys: list[float], threshold: float) -> tuple[float | None, tuple[float, float] | None, bool]:
+    """First latency where ``ys`` passes ``threshold`` (linear interpolation; inf = diverged)."""
+    for i, y in enumerate(ys):
+        if y > threshold:
+            if i == 0:
+                return 0.0, (0.0, xs[0]), math.isinf(y)
+            if math.isinf(y):  # crossed somewhere in (xs[i-1], xs[i]]: report the conservative end
+                return xs[i - 1], (xs[i - 1], xs[i]), True
+            return xs[i - 1] + (threshold - ys[i - 1]) * (xs[i] - xs[i - 1]) / (y - ys[i - 1]), (xs[i - 1], xs[i]), False
+    return None, None, False
+
+
+def latency_margins(rows: list[dict[str, Any]], threshold: float, relative: float = 2.0) -> list[dict[str, Any]]:
+    """Latency margins per (scenario, controller, jitter, loss), from the median position RMS over seeds.
+
+    ``margin``: the smallest one-way latency at which it passes the absolute ``threshold`` (m), or
+    diverges (most seeds). ``margin_relative``: where it passes ``relative`` times the controller's
+    own RMS at the smallest latency of the grid, a measure of latency sensitivity that does not
+    depend on how well the controller tracks without delay.
+    """
+    out = []
+    for (scenario, controller, jitter, loss), rs in sorted(group(rows, ("scenario", "controller", "jitter", "loss")).items(), key=lambda kv: tuple(map(str, kv[0]))):
+        xs, ys = [], []
+        for (lat,), cell_rows in sorted(group(rs, ("latency",)).items()):
+            ok = [r["rms_position"] for r in cell_rows if not r["diverged"]]
+            xs.append(lat)
+            ys.append(math.inf if len(ok) * 2 < len(cell_rows) or not ok else float(np.median(ok)))
+        margin, bracket, diverges = _crossing(xs, ys, threshold)
+        base = ys[0]
+        rel_threshold = relative * base if math.isfinite(base) else math.nan
+        rel_margin, rel_bracket, rel_diverges = _crossing(xs, ys, rel_threshold) if math.isfinite(base) else (0.0, (0.0, xs[0]), True)
+        out.append(
+            {
+                "scenario": scenario, "controller": controller, "jitter": jitter, "loss": loss,
+                "threshold": threshold, "margin": margin, "bracket": bracket, "diverges": diverges, "beyond_grid": margin is None,
+                "relative": relative, "baseline_rms": base, "margin_relative": rel_margin, "bracket_relative": rel_bracket, "diverges_relative": rel_diverges,
+                "max_latency": max(xs),
+            }
+        )
+    return out
+
+
+def bisect_margin(base: Cell, threshold: float, seeds: int, engine: str, hi: float, tol: float = 0.002) -> float | None:
+    """Latency (s) at which the median position RMS over ``seeds`` passes ``threshold``, by bisection in [0, hi]."""
+
+    def bad(lat: float) -> bool:
+        rs = [run_cell(replace(base, latency=lat, seed=s), engine) for s in range(seeds)]
+        if sum(r["diverged"] for r in rs) * 2 > len(rs):
+            return True
+        return float(np.median([r["rms_position"] for r in rs if not r["diverged"]])) > threshold
+
+    if bad(0.0):
+        return 0.0
+    if not bad(hi):
+        return None
+    lo = 0.0
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if bad(mid) else (mid, hi)
+    return 0.5 * (lo + hi)
+
+
+def format_summary(entries: list[dict[str, Any]], margins: list[dict[str, Any]]) -> str:
+    lines = [f"{'scenario':10} {'controller':28} {'lat ms':>7} {'jit ms':>7} {'loss':>5}  {'RMS x (median [IQR])':>26} {'RMS y':>26} {'RMS theta':>26}  div"]
+    for e in entries:
+        cells = []
+        for col in ("rms_x", "rms_y", "rms_theta"):
+            s = e[col]
+            cells.append(f"{s['median']:.2e} [{s['p25']:.1e},{s['p75']:.1e}]" if s["n"] else "-")
+        lines.append(f"{e['scenario']:10} {e['controller']:28} {1000 * e['latency']:7.0f} {1000 * e['jitter']:7.1f} {e['loss']:5.2f}  " + " ".join(f"{c:>26}" for c in cells) + f"  {e['diverged']}/{e['runs']}")
+    lines.append("")
+    lines.append("latency margin: one-way latency at which the median position RMS passes the threshold (absolute), or doubles over its own no-delay value (relative)")
+
+    def fmt(margin: float | None, bracket: Any, diverges: bool, top: float) -> str:
+        if margin is None:
+            return f"> {1000 * top:.0f} ms"
+        if diverges:
+            return f">= {1000 * bracket[0]:.0f} ms (diverges by {1000 * bracket[1]:.0f})"
+        return f"{1000 * margin:.1f} ms"
+
+    for m in margins:
+        lines.append(
+            f"  {m['scenario']:10} {m['controller']:34} jitter {1000 * m['jitter']:4.1f} ms loss {m['loss']:.2f}:"
+            f" absolute ({m['threshold']} m) {fmt(m['margin'], m['bracket'], m['diverges'], m['max_latency']):>28}"
+            f"   relative ({m['relative']:g}x) {fmt(m['margin_relative'], m['bracket_relative'], m['diverges_relative'], m['max_latency']):>28}"
+        )
+    return "\n".join(lines)
+
+
+def plot(rows: list[dict[str, Any]], out: Path, threshold: float) -> list[Path]:
+    """RMS of each pose error against latency per controller, median with the IQR band; one PNG per (scenario, jitter, loss)."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("snpid sweep: matplotlib is not installed (pip install 'snpid[plot]'); no figures", file=sys.stderr)
+        return []
+    paths = []
+    for (scenario, jitter, loss), rs in sorted(group(rows, ("scenario", "jitter", "loss")).items(), key=lambda kv: tuple(map(str, kv[0]))):
+        fig, axes = plt.subplots(1, 4, figsize=(18, 4.2))
+        for controller, crs in sorted(group(rs, ("controller",)).items()):
+            by_lat = sorted(group(crs, ("latency",)).items())
+            lat = np.array([k[0] for k, _ in by_lat]) * 1000
+            for ax, col in zip(axes, ("rms_x", "rms_y", "rms_theta", "rms_position")):
+                vals = [[r[col] for r in cell if not r["diverged"] and r[col] is not None] for _, cell in by_lat]
+                med = np.array([np.median(v) if v else np.nan for v in vals])
+                p25 = np.array([np.percentile(v, 25) if v else np.nan for v in vals])
+                p75 = np.array([np.percentile(v, 75) if v else np.nan for v in vals])
+                (line,) = ax.plot(lat, med, marker="o", label=controller[0])
+                ax.fill_between(lat, p25, p75, color=line.get_color(), alpha=0.2)
+                div = [i for i, (_, cell) in enumerate(by_lat) if sum(r["diverged"] for r in cell) * 2 > len(cell)]
+                if div:  # diverged: marked on the top edge of the axes
+                    ax.scatter(lat[div], np.ones(len(div)), marker="x", s=60, color=line.get_color(), transform=ax.get_xaxis_transform(), clip_on=False)
+        for ax, title in zip(axes, ("RMS x_e (m)", "RMS y_e (m)", "RMS theta_e (rad)", "position RMS (m)")):
+            ax.set_xlabel("one-way latency (ms)")
+            ax.set_title(title)
+            if any(np.any(np.asarray(line.get_ydata(), dtype=float) > 0) for line in ax.get_lines()):
+                ax.set_yscale("log")  # only with something positive to show: every cell may have diverged
+            ax.grid(True, which="both", alpha=0.3)
+        axes[3].axhline(threshold, color="k", ls="--", lw=1, label=f"threshold {threshold} m")
+        axes[0].legend(fontsize=8)
+        fig.suptitle(f"{scenario}: tracking error vs latency (jitter {1000 * jitter:.0f} ms, loss {loss:.2f}); median over seeds, band = IQR, x = diverged")
+        fig.tight_layout()
+        path = out / f"rms_vs_latency_{scenario}_j{1000 * jitter:.0f}ms_l{loss:.2f}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def load_toml(path: Path) -> dict[str, Any]:
+    import tomllib
+
+    try:
+        with path.open("rb") as handle:
+            data = tomllib.load(handle)
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise SweepError(f"cannot read sweep config {path}: {exc}") from None
+    known = {f for f in SweepSpec.__dataclass_fields__}
+    unknown = set(data) - known
+    if unknown:
+        raise SweepError(f"{path}: unknown sweep key(s) {', '.join(sorted(unknown))}; known: {', '.join(sorted(known))}")
+    return data
+
+
+__all__ = ["Cell", "SweepSpec", "SweepError", "run_sweep", "crosscheck", "summary", "latency_margins", "bisect_margin", "plot", "write_csv", "format_summary", "load_rows", "load_toml"]

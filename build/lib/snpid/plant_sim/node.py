@@ -1,0 +1,757 @@
+"""The plant process: the emulated youBot base behind real Zenoh sessions.
+
+``python -m snpid.plant_sim --port 7447 --latency 50ms --jitter 10ms --seed 1`` (or
+``snpid plant ...``) runs it; :func:`run_plant` runs it from Python.
+
+Zenoh I/O (keys from ``snpid.protocol.keys``, robot id ``--robot``)
+--------------------------------------------------------------
+* subscribes ``snpid/<robot>/base/wheel_cmd``; the callback only stores
+  ``(payload bytes, time.monotonic())`` and wakes the main thread;
+* publishes ``snpid/<robot>/base/odometry`` (real-time mode);
+* queryables ``.../base/status`` (reply: ``status`` map), ``.../base/reset``
+  (zero the odometry; reply: ``reset`` map) and, in lockstep,
+  ``snpid/<robot>/sim/step`` (a ``step`` request -> ``step_reply``). Their
+  callbacks only enqueue the query; the main thread decodes and replies;
+* the liveliness token ``snpid/<robot>/alive/plant`` is declared last, so a
+  client that sees it can use everything above.
+
+Real time (``mode="realtime"``): the model clock is ``time.monotonic()``. The
+main loop drains received commands (strict decoding; a bad payload is counted
+by its error code and logged, rate-limited), advances the model to now,
+publishes the odometry due (``sent`` is the actual publish time) and sleeps
+until the next model event or a new message.
+
+Lockstep (``mode="lockstep"``): the plant owns simulated time, starting at 0.
+Only ``step`` queries advance it, through ``YoubotPlant.lockstep_step`` — the
+same call the in-process harness makes, so the trajectories are bit-identical.
+Wheel commands published on the topic are counted (``ignored_cmd``) and
+ignored; odometry is returned in the step reply, not published.
+
+SIGINT/SIGTERM (or ``stop_event``) stop it cleanly: tokens and declarations
+are undeclared, ``status_out`` is written (status plus the raw applied delays),
+the session is closed, exit code 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+import json
+import logging
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from snpid.protocol import messages as msg
+from snpid.protocol.keys import DEFAULT_ROBOT, Keys, check_robot_id
+from snpid.protocol.robot import PRESETS, Geometry, geometry as geometry_preset
+from snpid.protocol.session import LOOPBACK, SessionConfig, endpoint
+
+from .latency import JITTER_DISTS, LatencyModel, parse_duration, per_direction
+from .youbot import YoubotPlant
+
+log = logging.getLogger("snpid.plant")
+
+MODES = ("realtime", "lockstep")
+LOG_LEVELS = ("debug", "info", "warning", "error")
+DEFAULT_PORT = 7447
+# Longest simulated time one lockstep step may advance: a step to t = 1e7 s would keep the
+# plant integrating for hours, deaf to everything (a controller steps one period, 0.05 s).
+MAX_STEP_SPAN = 10.0  # s
+
+
+@dataclass(frozen=True)
+class PlantOptions:
+    """Everything a plant process is configured with. Validated on construction (ValueError).
+
+    Durations are seconds; ``watchdog`` 0 (or None, stored as 0) disables the watchdog;
+    ``odom_noise`` is the sigma of the x/y noise (m) and, unless
+    ``odom_noise_theta`` is given, of theta (rad); ``wheel_limit`` None keeps the
+    preset's limit (``math.inf`` for none).
+    """
+
+    robot: str = DEFAULT_ROBOT
+    port: int = DEFAULT_PORT
+    host: str = LOOPBACK
+    zenoh_config: Path | None = None
+    geometry: str = "youbot"
+    wheel_limit: float | None = None
+    motor_lag: float = 0.0
+    odom_noise: float = 0.0
+    odom_noise_theta: float | None = None
+    quantize_rpm: bool = False
+    encoder_ticks: bool = False
+    watchdog: float | None = 0.2
+    odom_rate: float = 20.0
+    cmd_latency: LatencyModel = field(default_factory=LatencyModel)
+    odom_latency: LatencyModel = field(default_factory=LatencyModel)
+    seed: int = 0
+    mode: str = "realtime"
+    log_level: str = "info"
+    status_out: Path | None = None
+    initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        check_robot_id(self.robot)
+        endpoint(self.port, self.host)  # validates the port
+        if self.geometry not in PRESETS:
+            raise ValueError(f"unknown geometry preset {self.geometry!r}; choose one of {', '.join(PRESETS)}")
+        if self.wheel_limit is not None and (isinstance(self.wheel_limit, bool) or not (self.wheel_limit > 0.0)):
+            raise ValueError(f"wheel limit must be > 0 rad/s (or inf), got {self.wheel_limit!r}")
+        for name in ("motor_lag", "odom_noise"):
+            _nonneg(name, getattr(self, name))
+        if self.odom_noise_theta is not None:
+            _nonneg("odom_noise_theta", self.odom_noise_theta)
+        if self.watchdog is None:  # one spelling of "disabled"
+            object.__setattr__(self, "watchdog", 0.0)
+        else:
+            if isinstance(self.watchdog, bool) or not isinstance(self.watchdog, (int, float)) or math.isnan(self.watchdog) or self.watchdog < 0.0:
+                raise ValueError(f"watchdog must be >= 0 s (0 disables it), got {self.watchdog!r}")
+        if isinstance(self.odom_rate, bool) or not isinstance(self.odom_rate, (int, float)) or not (math.isfinite(self.odom_rate) and self.odom_rate > 0.0):
+            raise ValueError(f"odometry rate must be a finite number > 0 Hz, got {self.odom_rate!r}")
+        for name in ("cmd_latency", "odom_latency"):
+            if not isinstance(getattr(self, name), LatencyModel):
+                raise ValueError(f"{name} must be a LatencyModel, got {type(getattr(self, name)).__name__}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        if self.log_level not in LOG_LEVELS:
+            raise ValueError(f"log level must be one of {', '.join(LOG_LEVELS)}, got {self.log_level!r}")
+
+    def replace(self, **changes: Any) -> "PlantOptions":
+        """A validated copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+    def resolved_geometry(self) -> Geometry:
+        """The geometry preset with the wheel limit override applied."""
+        g = geometry_preset(self.geometry)
+        return g if self.wheel_limit is None else g.with_limit(float(self.wheel_limit))
+
+    @property
+    def odom_period(self) -> float:
+        return 1.0 / self.odom_rate
+
+    def session_config(self) -> SessionConfig:
+        return SessionConfig.plant(self.port, self.host, self.zenoh_config)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain types (JSON/msgpack), inf as None."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        d["cmd_latency"] = self.cmd_latency.to_dict()
+        d["odom_latency"] = self.odom_latency.to_dict()
+        for k in ("zenoh_config", "status_out"):
+            d[k] = None if d[k] is None else str(d[k])
+        if d["wheel_limit"] is not None and math.isinf(d["wheel_limit"]):
+            d["wheel_limit"] = "inf"
+        return d
+
+    def to_argv(self) -> list[str]:
+        """Command-line flags for ``python -m snpid.plant_sim`` that parse back to exactly these options."""
+        argv = ["--robot", self.robot, "--port", str(self.port), "--host", self.host, "--geometry", self.geometry]
+        if self.zenoh_config is not None:
+            argv += ["--zenoh-config", str(self.zenoh_config)]
+        if self.wheel_limit is not None:
+            argv += ["--wheel-limit", repr(float(self.wheel_limit))]
+        argv += ["--motor-lag", _secs(self.motor_lag)]
+        noise = repr(float(self.odom_noise)) + ("" if self.odom_noise_theta is None else "," + repr(float(self.odom_noise_theta)))
+        argv += ["--odom-noise", noise]
+        if self.quantize_rpm:
+            argv.append("--quantize-rpm")
+        if self.encoder_ticks:
+            argv.append("--encoder-ticks")
+        argv += ["--watchdog", _secs(self.watchdog), "--odom-rate", repr(float(self.odom_rate))]
+        argv += ["--cmd-impairment", format_impairment(self.cmd_latency), "--odom-impairment", format_impairment(self.odom_latency)]
+        argv += ["--seed", str(self.seed), "--mode", self.mode, "--log-level", self.log_level]
+        if self.status_out is not None:
+            argv += ["--status-out", str(self.status_out)]
+        if tuple(self.initial_pose) != (0.0, 0.0, 0.0):
+            argv += ["--initial-pose", ",".join(repr(float(v)) for v in self.initial_pose)]
+        return argv
+
+
+def _nonneg(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0.0:
+        raise ValueError(f"{name.replace('_', ' ')} must be a finite number >= 0, got {value!r}")
+
+
+def _secs(x: float) -> str:
+    return f"{float(x)!r}s"
+
+
+# ----------------------------------------------------------------------------- impairment specs
+_DURATION_FIELDS = ("delay", "jitter")
+_SPEC_ALIASES = {"dist": "jitter_dist", "p_enter": "burst_p_enter", "p_exit": "burst_p_exit", "burst_enter": "burst_p_enter", "burst_exit": "burst_p_exit", "shape": "pareto_shape"}
+
+
+def format_impairment(model: LatencyModel) -> str:
+    """``delay=0.05s,jitter=...`` — every field, exact (see :func:`parse_impairment`)."""
+    parts = []
+    for f in dataclasses.fields(model):
+        v = getattr(model, f.name)
+        if f.name in _DURATION_FIELDS:
+            parts.append(f"{f.name}={_secs(v)}")
+        elif isinstance(v, bool):
+            parts.append(f"{f.name}={'true' if v else 'false'}")
+        elif isinstance(v, str):
+            parts.append(f"{f.name}={v}")
+        else:
+            parts.append(f"{f.name}={float(v)!r}")
+    return ",".join(parts)
+
+
+def parse_impairment(text: str, base: LatencyModel | None = None) -> LatencyModel:
+    """A ``key=value,...`` latency spec on top of ``base``: keys are LatencyModel fields
+    (aliases ``dist``, ``p_enter``, ``p_exit``, ``shape``); ``delay``/``jitter`` take durations
+    (bare number = ms); ``reorder`` true/false. Raises ValueError naming the bad item."""
+    values = (base or LatencyModel()).to_dict()
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        key, sep, raw = item.partition("=")
+        key = _SPEC_ALIASES.get(key.strip(), key.strip())
+        raw = raw.strip()
+        if not sep or key not in values:
+            raise ValueError(f"invalid impairment item {item!r}: expected KEY=VALUE with KEY one of {', '.join(values)}")
+        if key in _DURATION_FIELDS:
+            values[key] = parse_duration(raw)
+        elif key == "jitter_dist":
+            values[key] = raw
+        elif key == "reorder":
+            if raw.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                raise ValueError(f"invalid impairment item {item!r}: reorder must be true or false")
+            values[key] = raw.lower() in ("true", "1", "yes")
+        else:
+            try:
+                values[key] = float(raw)
+            except ValueError:
+                raise ValueError(f"invalid impairment item {item!r}: {raw!r} is not a number") from None
+    return LatencyModel(**values)
+
+
+# ----------------------------------------------------------------------------- the model
+def build_plant(options: PlantOptions, t0: float = 0.0) -> YoubotPlant:
+    """The pure plant model for these options (what both the node and the in-process harness run)."""
+    theta = options.odom_noise if options.odom_noise_theta is None else options.odom_noise_theta
+    return YoubotPlant(
+        options.resolved_geometry(),
+        motor_lag=options.motor_lag,
+        odom_noise_xy=options.odom_noise,
+        odom_noise_theta=theta,
+        quantize_rpm=options.quantize_rpm,
+        encoder_ticks=options.encoder_ticks,
+        watchdog=options.watchdog,
+        odom_period=options.odom_period,
+        initial_pose=tuple(options.initial_pose),
+        cmd_latency=options.cmd_latency,
+        odom_latency=options.odom_latency,
+        seed=options.seed,
+        t0=t0,
+    )
+
+
+# ----------------------------------------------------------------------------- the node
+_CMD, _STATUS, _RESET, _STEP, _CONTROLLER = "cmd", "status", "reset", "step", "controller"
+
+
+class _RateLimitedWarnings:
+    """The first warning per code at once, then at most one summary per ``interval`` s."""
+
+    def __init__(self, interval: float = 5.0) -> None:
+        self.interval = interval
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = collections.Counter()
+
+    def warn(self, code: str, text: str, now: float) -> None:
+        last = self._last.get(code)
+        if last is None or now - last >= self.interval:
+            extra = self._suppressed.pop(code, 0)
+            more = f" (and {extra} more since the last report)" if extra else ""
+            log.warning("%s%s", text, more)
+            self._last[code] = now
+        else:
+            self._suppressed[code] += 1
+
+
+class PlantNode:
+    """One plant process's Zenoh shell around a :class:`YoubotPlant`."""
+
+    def __init__(self, options: PlantOptions, stop_event: threading.Event | None = None) -> None:
+        self.options = options
+        self.keys = Keys(options.robot)
+        self.stop_event = stop_event
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._inbox: collections.deque[tuple[str, Any, float]] = collections.deque()
+        self._warnings = _RateLimitedWarnings()
+        self.started = time.monotonic()
+        self.plant = build_plant(options, t0=self.started if options.mode == "realtime" else 0.0)
+        self.counters: collections.Counter[str] = collections.Counter()
+        self.step_rejected: collections.Counter[str] = collections.Counter()
+        self.query_rejected: collections.Counter[str] = collections.Counter()
+        self.stop_reason: str | None = None
+
+    # ---------------------------------------------------------------- callbacks (Zenoh threads)
+    def _on_cmd(self, sample: Any) -> None:
+        self._inbox.append((_CMD, sample.payload.to_bytes(), time.monotonic()))
+        self._wake.set()
+
+    def _on_controller_token(self, sample: Any) -> None:
+        if str(sample.kind).endswith("PUT"):
+            self._inbox.append((_CONTROLLER, str(sample.key_expr), time.monotonic()))
+            self._wake.set()
+
+    def _queue_query(self, kind: str):
+        def callback(query: Any) -> None:
+            self._inbox.append((kind, query, time.monotonic()))
+            self._wake.set()
+
+        return callback
+
+    def request_stop(self, reason: str) -> None:
+        """Ask the main loop to stop (signal-handler safe)."""
+        if self.stop_reason is None:
+            self.stop_reason = reason
+        self._stop.set()
+        self._wake.set()
+
+    def _stopping(self) -> bool:
+        if self.stop_event is not None and self.stop_event.is_set():
+            self.request_stop("stop event")
+        return self._stop.is_set()
+
+    # ---------------------------------------------------------------- main thread
+    def _now(self) -> float:
+        return time.monotonic() if self.options.mode == "realtime" else self.plant.t
+
+    def _handle_cmd(self, payload: bytes, t_rx: float) -> None:
+        if self.options.mode == "lockstep":
+            self.counters["ignored_cmd"] += 1
+            if self.counters["ignored_cmd"] == 1:
+                log.warning("lockstep mode: ignoring wheel commands on %s (send them in %s steps)", self.keys.wheel_cmd, self.keys.step)
+            return
+        try:
+            cmd = msg.decode_wheel_cmd(payload)
+        except msg.MessageError as err:
+            self.plant.count_rejected(err.code)
+            self._warnings.warn(err.code, f"rejected wheel command ({err.code}): {err}", t_rx)
+            return
+        self.plant.receive_command(cmd, t_rx)
+
+    def _status(self, publish: bool = True) -> dict[str, Any]:
+        now = self._now()
+        if self.options.mode == "realtime":
+            if publish:
+                self._advance(now)
+            else:
+                self.plant.advance(now)
+        st = self.plant.status(now)
+        st["robot"] = self.options.robot
+        st["mode"] = self.options.mode
+        st["node"] = {
+            "pid": os.getpid(),
+            "endpoint": endpoint(self.options.port, self.options.host) if self.options.zenoh_config is None else None,
+            "wall_uptime": time.monotonic() - self.started,
+            "counters": dict(self.counters),
+            "step_rejected": dict(self.step_rejected),
+            "query_rejected": dict(self.query_rejected),
+        }
+        return st
+
+    def _answer(self, query: Any, send: Any, what: str) -> None:
+        """Send one reply and drop the query; a querier that went away must not stop the plant."""
+        try:
+            send()
+        except Exception as exc:  # noqa: BLE001
+            log.warning("could not send %s: %s", what, exc)
+        finally:
+            try:
+                query.drop()
+            except Exception:  # noqa: BLE001
+                pass
+
+    def _reply(self, query: Any, key: str, payload: bytes) -> None:
+        self._answer(query, lambda: query.reply(key, payload), f"a reply on {key}")
+
+    def _reply_err(self, query: Any, text: str) -> None:
+        self._answer(query, lambda: query.reply_err(text.encode()), "an error reply")
+
+    def _handle_query(self, kind: str, query: Any) -> None:
+        self.counters[f"{kind}_queries"] += 1
+        if kind in (_STATUS, _RESET) and query.payload is not None and len(query.payload.to_bytes()) > 0:
+            # these take no request: a payload is someone else's message or garbage; never act on it
+            self.query_rejected[kind] += 1
+            self._warnings.warn("query:" + kind, f"rejected {kind} query with a {len(query.payload.to_bytes())}-byte payload ({kind} takes none)", time.monotonic())
+            self._reply_err(query, f"malformed: {kind} takes no payload")
+            return
+        if kind == _STATUS:
+            self._reply(query, self.keys.status, msg.encode_map({"type": "status", **self._status()}))
+        elif kind == _RESET:
+            now = self._now()
+            self.plant.reset_odometry(now)
+            log.info("odometry reset at t = %.6f", now)
+            self._reply(query, self.keys.reset, msg.encode_map({"type": "reset", "t": self.plant.t, "resets": self.plant.counters["resets"]}))
+        elif kind == _STEP:
+            if self.options.mode != "lockstep":
+                self.step_rejected["not_lockstep"] += 1
+                self._reply_err(query, "not_lockstep: this plant runs in real time; start it with --mode lockstep")
+                return
+            payload = query.payload
+            try:
+                request = msg.decode_step_request(b"" if payload is None else payload.to_bytes())
+                if request.until - self.plant.t > MAX_STEP_SPAN:
+                    raise msg.OutOfRange(f"step to until = {request.until:g} s spans more than {MAX_STEP_SPAN:g} s from plant time {self.plant.t:g} s")
+                reply = self.plant.lockstep_step(request)
+            except msg.MessageError as err:
+                self.step_rejected[err.code] += 1
+                self._warnings.warn("step:" + err.code, f"rejected step request ({err.code}): {err}", time.monotonic())
+                self._reply_err(query, f"{err.code}: {err}")
+                return
+            except ValueError as err:
+                self.step_rejected["invalid"] += 1
+                self._reply_err(query, f"invalid: {err}")
+                return
+            self.counters["steps"] += 1
+            self._reply(query, self.keys.step, msg.encode(reply))
+
+    def _drain(self) -> None:
+        inbox = self._inbox
+        while inbox:
+            kind, obj, t_rx = inbox.popleft()
+            if kind == _CMD:
+                self._handle_cmd(obj, t_rx)
+            elif kind == _CONTROLLER:
+                self._handle_new_controller(obj)
+            else:
+                self._handle_query(kind, obj)
+
+    def _handle_new_controller(self, key: str) -> None:
+        """A controller's liveliness token appeared: accept its numbering from 0 (real time only).
+
+        In lockstep the plant serves one run: restart it for another.
+        """
+        if self.options.mode != "realtime":
+            return
+        self._advance(time.monotonic())  # what was due before the newcomer arrived happens first
+        self.plant.new_controller()
+        log.info("controller session %d (%s): command numbering starts over", self.plant.counters["controller_sessions"], key)
+
+    def _advance(self, now: float) -> None:
+        self.plant.advance(now)
+        for o in self.plant.pop_odometry(now):
+            o = dataclasses.replace(o, sent=time.monotonic())
+            self._publisher.put(msg.encode(o))
+            self.counters["odom_published"] += 1
+
+    def _wait(self, deadline: float | None) -> None:
+        """Sleep until ``deadline`` (monotonic) or a wake-up: Event wait to ~1 ms before, then spin."""
+        cap = 0.1 if self.stop_event is not None else 1.0
+        while not self._wake.is_set():
+            if self._stopping():
+                return
+            if deadline is None:
+                self._wake.wait(cap)
+                continue
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return
+            if remaining > 0.0015:
+                self._wake.wait(min(cap, remaining - 0.001))
+            else:
+                time.sleep(0)
+
+    def serve(self, session: Any) -> None:
+        """Declare everything, run the loop until stopped, undeclare."""
+        keys = self.keys
+        declared: list[Any] = []
+        try:
+            self._publisher = session.declare_publisher(keys.odometry)
+            declared.append(self._publisher)
+            declared.append(session.declare_subscriber(keys.wheel_cmd, self._on_cmd))
+            declared.append(session.declare_queryable(keys.status, self._queue_query(_STATUS)))
+            declared.append(session.declare_queryable(keys.reset, self._queue_query(_RESET)))
+            declared.append(session.liveliness().declare_subscriber(keys.alive_controller, self._on_controller_token, history=True))
+            if self.options.mode == "lockstep":
+                declared.append(session.declare_queryable(keys.step, self._queue_query(_STEP)))
+            token = session.liveliness().declare_token(keys.alive_plant)
+            declared.append(token)
+            where = "config " + str(self.options.zenoh_config) if self.options.zenoh_config else endpoint(self.options.port, self.options.host)
+            log.info("plant %r ready (%s, %s, seed %d) on %s", self.options.robot, self.options.mode, self.options.geometry, self.options.seed, where)
+            realtime = self.options.mode == "realtime"
+            if realtime:  # the model's clock starts now, not when the session began opening
+                self.plant = build_plant(self.options, t0=time.monotonic())
+            while not self._stopping():
+                self._wake.clear()
+                self._drain()
+                if realtime:
+                    self._advance(time.monotonic())
+                    self._wait(self.plant.next_event_time())
+                else:
+                    self._wait(None)
+            log.info("stopping (%s)", self.stop_reason)
+        finally:
+            for obj in reversed(declared):  # the token first
+                try:
+                    obj.undeclare()
+                except Exception as exc:  # noqa: BLE001
+                    log.debug("undeclare failed: %s", exc)
+            self._inbox.clear()
+
+    def final_status(self) -> dict[str, Any]:
+        """The status with the raw applied delays of both directions (s), for ``status_out``."""
+        st = self._status(publish=False)
+        st["stop_reason"] = self.stop_reason
+        st["delays"] = {"cmd": list(self.plant.cmd_queue.delays), "odom": list(self.plant.odom_queue.delays)}
+        return st
+
+
+def write_status(path: Path, status: dict[str, Any]) -> None:
+    """Write ``status`` as JSON atomically (temp file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(status, indent=1, allow_nan=False, default=str) + "\n")
+    os.replace(tmp, path)
+
+
+def run_plant(options: PlantOptions, stop_event: threading.Event | None = None) -> int:
+    """Run a plant until SIGINT/SIGTERM (main thread) or ``stop_event``; return the exit code.
+
+    0 after a clean stop, 1 if the Zenoh session could not be opened or the loop failed.
+    """
+    node = PlantNode(options, stop_event)
+    previous: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+
+        def on_signal(signum: int, _frame: Any) -> None:
+            node.request_stop(f"{signal.Signals(signum).name} received")
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, on_signal)
+    code = 0
+    try:
+        try:
+            import zenoh
+
+            session = zenoh.open(options.session_config().to_zenoh())
+        except Exception as exc:  # noqa: BLE001 - a bad config or a taken port: one clear line
+            log.error("cannot open the Zenoh session (%s): %s", options.zenoh_config or endpoint(options.port, options.host), exc)
+            return 1
+        try:
+            node.serve(session)
+        except Exception:  # noqa: BLE001
+            log.exception("plant loop failed")
+            code = 1
+        finally:
+            if options.status_out is not None:
+                try:
+                    write_status(options.status_out, node.final_status())
+                except Exception as exc:  # noqa: BLE001
+                    log.error("could not write the status to %s: %s", options.status_out, exc)
+                    code = code or 1
+            session.close()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return code
+
+
+# ----------------------------------------------------------------------------- command line
+class UsageError(Exception):
+    """A bad command-line value: one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UsageError(message)
+
+
+def _duration_arg(flag: str):
+    def parse(text: str) -> float:
+        try:
+            return parse_duration(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parse.__name__ = flag
+    return parse
+
+
+def _number_arg(what: str, *, lo: float = -math.inf, lo_open: bool = False, hi: float = math.inf, allow_inf: bool = False):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"invalid {what} {text!r}: not a number") from None
+        if math.isnan(value) or (math.isinf(value) and not allow_inf) or value < lo or (lo_open and value == lo) or value > hi:
+            raise argparse.ArgumentTypeError(f"invalid {what} {text!r}: out of range")
+        return value
+
+    parse.__name__ = what
+    return parse
+
+
+def _prob(text: str) -> float:
+    return _number_arg("probability", lo=0.0, hi=1.0)(text)
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid port {text!r}: not an integer") from None
+    if not 0 < value < 65536:
+        raise argparse.ArgumentTypeError(f"invalid port {text!r}: must be 1-65535")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid seed {text!r}: not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"invalid seed {text!r}: must be >= 0")
+    return value
+
+
+def _noise(text: str) -> tuple[float, float | None]:
+    parts = text.split(",")
+    if len(parts) > 2:
+        raise argparse.ArgumentTypeError(f"invalid odometry noise {text!r}: expected SIGMA_XY[,SIGMA_THETA]")
+    vals = [_number_arg("odometry noise", lo=0.0)(p) for p in parts]
+    return vals[0], (vals[1] if len(vals) == 2 else None)
+
+
+def build_parser(prog: str = "python -m snpid.plant_sim") -> argparse.ArgumentParser:
+    p = _Parser(
+        prog=prog,
+        description="The emulated youBot base over Zenoh, with injectable latency, jitter and loss. "
+        "Durations take units (50ms, 0.2s, 250us); a bare number is milliseconds.",
+    )
+    p.add_argument("--robot", default=DEFAULT_ROBOT, help="robot id: keys live under snpid/<robot>/ (default %(default)s)")
+    p.add_argument("--port", type=_port, default=DEFAULT_PORT, help="TCP port to listen on (default %(default)s)")
+    p.add_argument("--host", default=LOOPBACK, help="address to listen on (default %(default)s)")
+    p.add_argument("--zenoh-config", type=Path, default=None, help="Zenoh JSON5 config file replacing the loopback default")
+    p.add_argument("--geometry", choices=sorted(PRESETS), default="youbot", help="geometry preset (default %(default)s)")
+    p.add_argument("--wheel-limit", type=_number_arg("wheel limit", lo=0.0, lo_open=True, allow_inf=True), default=None, help="wheel speed limit, rad/s (inf: none; default: the preset's)")
+    p.add_argument("--motor-lag", type=_duration_arg("--motor-lag"), default=0.0, help="first-order motor time constant (default 0: none)")
+    p.add_argument("--odom-noise", type=_noise, default=(0.0, None), help="odometry noise sigma: SIGMA_XY[,SIGMA_THETA] in m[,rad] (default 0)")
+    p.add_argument("--quantize-rpm", action="store_true", help="round wheel setpoints to whole motor rpm, like the driver")
+    p.add_argument("--encoder-ticks", action="store_true", help="read wheel angles in whole encoder ticks")
+    p.add_argument("--watchdog", type=_duration_arg("--watchdog"), default=0.2, help="command timeout; 0 disables it (default 200ms)")
+    p.add_argument("--odom-rate", type=_number_arg("odometry rate", lo=0.0, lo_open=True), default=20.0, help="odometry rate, Hz (default %(default)s)")
+    g = p.add_argument_group("network impairment (both directions unless overridden)")
+    g.add_argument("--latency", type=_duration_arg("--latency"), default=0.0, help="one-way constant delay (default 0)")
+    g.add_argument("--jitter", type=_duration_arg("--jitter"), default=0.0, help="jitter scale (default 0)")
+    g.add_argument("--jitter-dist", choices=JITTER_DISTS, default="uniform", help="uniform: delay +- jitter; normal: sigma = jitter; pareto: heavy tail of scale jitter")
+    g.add_argument("--pareto-shape", type=_number_arg("pareto shape", lo=0.0, lo_open=True), default=3.0, help="tail index of the pareto jitter (default %(default)s)")
+    g.add_argument("--loss", type=_prob, default=0.0, help="independent loss probability per message")
+    g.add_argument("--burst-enter", type=_prob, default=0.0, help="Gilbert-Elliott: P(good -> bad) per message")
+    g.add_argument("--burst-exit", type=_prob, default=0.5, help="Gilbert-Elliott: P(bad -> good) per message (default %(default)s)")
+    g.add_argument("--burst-loss", type=_prob, default=1.0, help="Gilbert-Elliott: loss probability in the bad state (default %(default)s)")
+    g.add_argument("--reorder", action=argparse.BooleanOptionalAction, default=False, help="let jitter reorder messages (default: FIFO)")
+    g.add_argument("--fifo", dest="reorder", action="store_false", help="same as --no-reorder")
+    g.add_argument("--duplicate", type=_prob, default=0.0, help="probability that a message is delivered twice")
+    g.add_argument("--cmd-latency", type=_duration_arg("--cmd-latency"), default=None, help="override the delay of commands (controller -> plant)")
+    g.add_argument("--odom-latency", type=_duration_arg("--odom-latency"), default=None, help="override the delay of odometry (plant -> controller)")
+    g.add_argument("--cmd-impairment", default=None, metavar="SPEC", help="full command-direction model, KEY=VALUE,... (e.g. delay=30ms,jitter=5ms,dist=normal,loss=0.01)")
+    g.add_argument("--odom-impairment", default=None, metavar="SPEC", help="full odometry-direction model, KEY=VALUE,...")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of every random stream (default %(default)s)")
+    p.add_argument("--mode", choices=MODES, default="realtime", help="realtime: wall clock; lockstep: simulated time driven by step queries")
+    p.add_argument("--log-level", choices=LOG_LEVELS, default="info")
+    p.add_argument("--initial-pose", type=_pose, default=(0.0, 0.0, 0.0), metavar="X,Y,THETA", help="where the base and its odometry start, m,m,rad (default 0,0,0)")
+    p.add_argument("--status-out", type=Path, default=None, help="write the final status (JSON, with the raw applied delays) here on exit")
+    return p
+
+
+def _pose(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        values = tuple(float(v) for v in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"invalid pose {text!r}: expected X,Y,THETA (three finite numbers)")
+    return values  # type: ignore[return-value]
+
+
+def parse_args(argv: list[str] | None = None, prog: str = "python -m snpid.plant_sim") -> PlantOptions:
+    """Command-line flags to validated :class:`PlantOptions`; raises :class:`UsageError`."""
+    ns = build_parser(prog).parse_args(argv)
+    if ns.zenoh_config is not None and not ns.zenoh_config.is_file():
+        raise UsageError(f"--zenoh-config: file not found: {str(ns.zenoh_config)!r}")
+    if ns.zenoh_config is not None:
+        try:
+            import zenoh
+
+            zenoh.Config.from_file(str(ns.zenoh_config))
+        except Exception as exc:  # noqa: BLE001 - Zenoh's parse errors are multi-line: keep one line
+            raise UsageError(f"--zenoh-config: {str(ns.zenoh_config)!r} is not a valid Zenoh configuration: {' '.join(str(exc).split())[:300]}") from None
+    try:
+        common = LatencyModel(
+            delay=ns.latency,
+            jitter=ns.jitter,
+            jitter_dist=ns.jitter_dist,
+            loss=ns.loss,
+            burst_p_enter=ns.burst_enter,
+            burst_p_exit=ns.burst_exit,
+            burst_loss=ns.burst_loss,
+            reorder=ns.reorder,
+            duplicate=ns.duplicate,
+            pareto_shape=ns.pareto_shape,
+        )
+        cmd, odom = per_direction(common, ns.cmd_latency, ns.odom_latency)
+        if ns.cmd_impairment is not None:
+            cmd = _spec("--cmd-impairment", ns.cmd_impairment, cmd)
+        if ns.odom_impairment is not None:
+            odom = _spec("--odom-impairment", ns.odom_impairment, odom)
+        return PlantOptions(
+            robot=ns.robot,
+            port=ns.port,
+            host=ns.host,
+            zenoh_config=ns.zenoh_config,
+            geometry=ns.geometry,
+            wheel_limit=ns.wheel_limit,
+            motor_lag=ns.motor_lag,
+            odom_noise=ns.odom_noise[0],
+            odom_noise_theta=ns.odom_noise[1],
+            initial_pose=ns.initial_pose,
+            quantize_rpm=ns.quantize_rpm,
+            encoder_ticks=ns.encoder_ticks,
+            watchdog=ns.watchdog,
+            odom_rate=ns.odom_rate,
+            cmd_latency=cmd,
+            odom_latency=odom,
+            seed=ns.seed,
+            mode=ns.mode,
+            log_level=ns.log_level,
+            status_out=ns.status_out,
+        )
+    except UsageError:
+        raise
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _spec(flag: str, text: str, base: LatencyModel) -> LatencyModel:
+    try:
+        return parse_impairment(text, base)
+    except ValueError as exc:
+        raise UsageError(f"{flag}: {exc}") from None
+
+
+def main(argv: list[str] | None = None, prog: str = "python -m snpid.plant_sim") -> int:
+    """``python -m snpid.plant_sim`` (or ``snpid plant``): parse, configure logging to stderr, run. Exit code 2 on bad arguments."""
+    try:
+        options = parse_args(argv, prog)
+    except UsageError as exc:
+        print(f"plant_sim: error: {exc}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=options.log_level.upper(), stream=sys.stderr, format="%(asctime)s plant[%(process)d] %(levelname)s %(message)s")
+    return run_plant(options)

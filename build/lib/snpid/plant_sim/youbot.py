@@ -1,0 +1,409 @@
+"""The youBot driver's semantics on the kinematic base, with the clock passed in.
+
+Pure: no clock, no I/O. Time is a float in seconds given by the caller:
+``time.monotonic()`` in the real-time node, simulated time in lockstep and in
+the in-process harness. The plant keeps its own time ``t`` and only moves it
+forward (``advance(until)``).
+
+Events and their order
+----------------------
+* ``receive_command(cmd, t)``: a decoded command arrived at ``t`` (clamped to
+  the plant time if earlier). A ``seq`` equal to the last received one is a
+  ``duplicate``, a lower one ``stale``; both are rejected. Accepted commands go
+  through the inbound :class:`DeliveryQueue` (``cmd_latency``); a lost one is
+  counted ``dropped``.
+* ``advance(until)`` integrates piecewise between events. At one instant the
+  order is: (1) take the odometry sample due then (it sees the state just
+  before the instant's discrete events), (2) apply the commands delivered then
+  (one older than the last applied is ``late``; a network duplicate of it is
+  ``dup_delivered``), (3) the watchdog: if no command has been applied for
+  ``watchdog`` seconds (counted from ``t0`` before the first), the setpoints go
+  to zero at exactly ``last_applied + watchdog`` and ``FLAG_TIMEOUT`` is raised
+  until a command is applied again.
+* Odometry is sampled at ``t0 + j * odom_period`` (computed, not accumulated;
+  an instant within ``SAMPLE_SNAP`` = 1 ns after the plant time counts as now)
+  and pushed into the outbound queue (``odom_latency``); ``pop_odometry(t)``
+  returns what is delivered by ``t`` with ``sent`` = delivery time.
+* With zero delay a command received at ``t`` is applied at ``t`` before the
+  base moves past ``t``, and a sample taken at ``t`` is deliverable at ``t``.
+
+Lockstep: ``lockstep_start()`` is exactly ``advance(t0)`` and
+``pop_odometry(t0)`` (a step with ``t = until = t0`` and no command does the
+same), then ``lockstep_step(StepRequest(seq, t, t + T, cmd))`` per tick. The
+networked lockstep node calls these same methods, so it reproduces an
+in-process run bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from snpid.protocol.messages import ERROR_CODES, FLAG_LIMITED, FLAG_RESET, FLAG_TIMEOUT, Odometry, StepReply, StepRequest, WheelCommand
+from snpid.protocol.robot import Geometry, MecanumKinematics
+
+from .base import KinematicBase
+from .latency import DeliveryQueue, LatencyModel
+
+# A sampling instant within this of the plant time is taken now: a caller whose
+# ``until = t + T`` differs from ``t0 + j * period`` by rounding still gets the
+# sample in that step. ``sampled`` is the plant time at which it was taken.
+SAMPLE_SNAP = 1e-9  # s
+
+FLAG_NAMES = {FLAG_TIMEOUT: "timeout", FLAG_LIMITED: "limited", FLAG_RESET: "reset"}
+
+
+def derive_seeds(seed: int, n: int) -> list[int]:
+    """``n`` independent 64-bit seeds from one seed (numpy SeedSequence spawning)."""
+    return [int(s.generate_state(1, np.uint64)[0]) for s in np.random.SeedSequence(seed).spawn(n)]
+
+
+def flag_names(flags: int) -> list[str]:
+    """Names of the bits set in ``flags``."""
+    return [name for bit, name in FLAG_NAMES.items() if flags & bit]
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+class YoubotPlant:
+    """The emulated youBot base: driver semantics, watchdog, odometry, impairment.
+
+    Parameters
+    ----------
+    geometry : Geometry
+    motor_lag, odom_noise_xy, odom_noise_theta, quantize_rpm, encoder_ticks
+        Passed to :class:`KinematicBase`.
+    watchdog : float or None
+        Command timeout, s; None or 0 disables it.
+    odom_period : float
+        Odometry sampling period, s (default 0.05, 20 Hz).
+    cmd_latency, odom_latency : LatencyModel or None
+        Impairment of commands in and odometry out (None: no impairment).
+    seed : int
+        Seeds three independent streams: command queue, odometry queue, base noise.
+    t0 : float
+        Start time, s: the first odometry sample is taken at ``t0``.
+    initial_pose : (x, y, theta)
+        Where the base starts (m, rad); the odometry starts there too.
+    """
+
+    def __init__(
+        self,
+        geometry: Geometry,
+        *,
+        motor_lag: float = 0.0,
+        odom_noise_xy: float = 0.0,
+        odom_noise_theta: float = 0.0,
+        quantize_rpm: bool = False,
+        encoder_ticks: bool = False,
+        watchdog: float | None = 0.2,
+        odom_period: float = 0.05,
+        cmd_latency: LatencyModel | None = None,
+        odom_latency: LatencyModel | None = None,
+        seed: int = 0,
+        t0: float = 0.0,
+        initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> None:
+        if watchdog is not None and (isinstance(watchdog, bool) or not (watchdog >= 0.0)):
+            raise ValueError(f"watchdog must be >= 0 s (0 or None disables it), got {watchdog!r}")
+        if isinstance(odom_period, bool) or not (isinstance(odom_period, (int, float)) and math.isfinite(odom_period) and odom_period > 0.0):
+            raise ValueError(f"odom_period must be a finite number > 0 s, got {odom_period!r}")
+        if not (isinstance(t0, (int, float)) and math.isfinite(t0)):
+            raise ValueError(f"t0 must be a finite time in s, got {t0!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+        self.geometry = geometry
+        self.kinematics = MecanumKinematics(geometry)
+        self.watchdog = None if (watchdog is None or watchdog == 0.0 or math.isinf(watchdog)) else float(watchdog)
+        self.odom_period = float(odom_period)
+        self.cmd_latency = LatencyModel.none() if cmd_latency is None else cmd_latency
+        self.odom_latency = LatencyModel.none() if odom_latency is None else odom_latency
+        self.seed = seed
+        self.t0 = float(t0)
+        cmd_seed, odom_seed, base_seed = derive_seeds(seed, 3)
+        self.base = KinematicBase(
+            geometry,
+            motor_lag=motor_lag,
+            odom_noise_xy=odom_noise_xy,
+            odom_noise_theta=odom_noise_theta,
+            quantize_rpm=quantize_rpm,
+            encoder_ticks=encoder_ticks,
+            seed=base_seed,
+            initial_pose=initial_pose,
+        )
+        self.initial_pose = tuple(float(v) for v in initial_pose)
+        # items are (controller epoch, command): see new_controller()
+        self.cmd_queue: DeliveryQueue[tuple[int, WheelCommand]] = DeliveryQueue(self.cmd_latency, cmd_seed)
+        self.odom_queue: DeliveryQueue[Odometry] = DeliveryQueue(self.odom_latency, odom_seed)
+        self.t = self.t0
+        self._sample_index = 0
+        self._odom_seq = 0
+        self._last_rx_seq = -1
+        self._epoch = 0
+        self._last_cmd: WheelCommand | None = None
+        self._last_applied_at: float | None = None
+        self._deadline = None if self.watchdog is None else self.t0 + self.watchdog
+        self._timed_out = False
+        self._last_timeout: float | None = None
+        self._limited = False
+        self._reset_pending = False
+        self.counters: dict[str, int] = {
+            "received": 0,
+            "accepted": 0,
+            "applied": 0,
+            "duplicate": 0,
+            "stale": 0,
+            "late": 0,
+            "dup_delivered": 0,
+            "limited": 0,
+            "timeouts": 0,
+            "resets": 0,
+            "odom_sampled": 0,
+            "controller_sessions": 0,
+        }
+        self.rejected: dict[str, int] = {code: 0 for code in ERROR_CODES}
+
+    # ------------------------------------------------------------------ inputs
+    def receive_command(self, cmd: WheelCommand, t: float) -> float | None:
+        """A decoded command arrived at ``t``; return its delivery time (None: rejected or lost)."""
+        if cmd.wheels is None and not all(math.isfinite(w) for w in self._wheels_of(cmd)):
+            # a finite twist can overflow through the kinematics (1e308 m/s): the decoder cannot see it
+            self.count_rejected("out_of_range")
+            return None
+        self.counters["received"] += 1
+        if cmd.seq == self._last_rx_seq:
+            self.counters["duplicate"] += 1
+            return None
+        if cmd.seq < self._last_rx_seq:
+            self.counters["stale"] += 1
+            return None
+        self._last_rx_seq = cmd.seq
+        self.counters["accepted"] += 1
+        if t < self.t:
+            t = self.t
+        return self.cmd_queue.push((self._epoch, cmd), t)
+
+    def new_controller(self) -> None:
+        """A controller session began (its liveliness token appeared): forget the previous one's numbering.
+
+        A restarted controller numbers its commands from 0 again; without this every one
+        would be rejected as ``stale`` after a first controller. The previous controller's
+        commands still in the delivery queue are dropped when due (counted ``late``), and
+        the acknowledgement echoed in the odometry starts over (``cmd_seq`` -1 until the
+        newcomer's first command is applied). Setpoints and watchdog are untouched: if the
+        previous controller died, the watchdog has stopped the wheels or will.
+        """
+        self.counters["controller_sessions"] += 1
+        self._epoch += 1
+        self._last_rx_seq = -1
+        self._last_cmd = None
+        self._last_applied_at = None
+
+    def count_rejected(self, code: str) -> None:
+        """Count a payload the decoder rejected (``MessageError.code``). Changes no dynamics."""
+        self.rejected[code] = self.rejected.get(code, 0) + 1
+
+    def _wheels_of(self, cmd: WheelCommand) -> tuple[float, float, float, float]:
+        if cmd.wheels is not None:
+            return cmd.wheels
+        assert cmd.twist is not None
+        return self.kinematics.wheels_from_twist(*cmd.twist)
+
+    # ------------------------------------------------------------------ time
+    def _sample_time(self, j: int) -> float:
+        return self.t0 + j * self.odom_period
+
+    def _take_samples(self) -> None:
+        while self._sample_time(self._sample_index) <= self.t + SAMPLE_SNAP:
+            ts = self.t
+            self._sample_index += 1
+            pose, angles, velocities = self.base.sample_odometry()
+            flags = self.flags
+            self._reset_pending = False
+            last = self._last_cmd
+            o = Odometry(
+                seq=self._odom_seq,
+                sent=ts,
+                sampled=ts,
+                pose=pose,
+                wheel_angles=angles,
+                wheel_velocities=velocities,
+                cmd_seq=-1 if last is None else last.seq,
+                cmd_sent=None if last is None else last.sent,
+                cmd_applied=self._last_applied_at,
+                flags=flags,
+            )
+            self._odom_seq += 1
+            self.counters["odom_sampled"] += 1
+            self.odom_queue.push(o, ts)
+
+    def _discrete_events(self) -> None:
+        for _, (epoch, cmd) in self.cmd_queue.pop_due(self.t):
+            last = self._last_cmd
+            if epoch != self._epoch:  # sent by a controller that has been replaced
+                self.counters["late"] += 1
+                continue
+            if last is not None and cmd.seq <= last.seq:
+                self.counters["late" if cmd.seq < last.seq else "dup_delivered"] += 1
+                continue
+            clamped = self.base.set_wheel_setpoints(self._wheels_of(cmd))
+            self._limited = clamped
+            if clamped:
+                self.counters["limited"] += 1
+            self._last_cmd = cmd
+            self._last_applied_at = self.t
+            self._timed_out = False
+            self.counters["applied"] += 1
+            if self.watchdog is not None:
+                self._deadline = self.t + self.watchdog
+        if self._deadline is not None and self.t >= self._deadline and not self._timed_out:
+            self.base.stop()
+            self._timed_out = True
+            self._last_timeout = self.t
+            self._deadline = None
+            self.counters["timeouts"] += 1
+
+    def _next_internal_event(self) -> float:
+        nxt = self._sample_time(self._sample_index)
+        due = self.cmd_queue.next_due()
+        if due is not None and due < nxt:
+            nxt = due
+        if self._deadline is not None and self._deadline < nxt:
+            nxt = self._deadline
+        return nxt
+
+    def advance(self, until: float) -> None:
+        """Integrate to ``until`` (no-op if not after the plant time), processing every event on the way."""
+        if math.isnan(until):
+            raise ValueError("advance until NaN")
+        self._take_samples()
+        self._discrete_events()
+        while self.t < until:
+            nxt = min(until, self._next_internal_event())
+            if nxt > self.t:
+                self.base.advance(nxt - self.t)
+                self.t = nxt
+            self._take_samples()
+            self._discrete_events()
+
+    def next_event_time(self) -> float | None:
+        """Earliest time something happens: a delivery either way, the watchdog, the next sample."""
+        nxt = self._next_internal_event()
+        due = self.odom_queue.next_due()
+        if due is not None and due < nxt:
+            nxt = due
+        return nxt
+
+    # ------------------------------------------------------------------ outputs
+    def pop_odometry(self, t: float) -> list[Odometry]:
+        """Odometry delivered by ``t``, in delivery order, with ``sent`` = delivery time."""
+        return [replace(o, sent=when) for when, o in self.odom_queue.pop_due(t)]
+
+    @property
+    def flags(self) -> int:
+        """Current ``FLAG_*`` bits."""
+        f = 0
+        if self._timed_out:
+            f |= FLAG_TIMEOUT
+        if self._limited:
+            f |= FLAG_LIMITED
+        if self._reset_pending:
+            f |= FLAG_RESET
+        return f
+
+    @property
+    def timed_out(self) -> bool:
+        return self._timed_out
+
+    @property
+    def true_pose(self) -> tuple[float, float, float]:
+        """The base's true pose (not the odometry)."""
+        return self.base.pose
+
+    @property
+    def last_command(self) -> WheelCommand | None:
+        return self._last_cmd
+
+    def reset_odometry(self, t: float) -> None:
+        """Zero the odometry at ``t`` (advancing to ``t`` first); the base does not move."""
+        self.advance(t)
+        self.base.reset_odometry()
+        self._reset_pending = True
+        self.counters["resets"] += 1
+
+    # ------------------------------------------------------------------ lockstep
+    def lockstep_start(self) -> list[Odometry]:
+        """Take the sample at ``t0`` and return what is delivered at ``t0``."""
+        self.advance(self.t0)
+        return self.pop_odometry(self.t0)
+
+    def lockstep_step(self, request: StepRequest) -> StepReply:
+        """One lockstep tick: receive the command at ``t``, advance to ``until``, reply with the odometry due."""
+        if request.command is not None:
+            self.receive_command(request.command, request.t)
+        self.advance(request.until)
+        return StepReply(seq=request.seq, t=self.t, odometry=tuple(self.pop_odometry(request.until)))
+
+    # ------------------------------------------------------------------ status
+    def params(self) -> dict[str, Any]:
+        """The configuration as plain types (inf as None)."""
+        g = self.geometry
+        b = self.base
+        return {
+            "geometry": {
+                "name": g.name,
+                "half_length": g.half_length,
+                "half_width": g.half_width,
+                "wheel_radius": g.wheel_radius,
+                "wheel_limit": _finite_or_none(g.wheel_limit),
+            },
+            "motor_lag": b.motor_lag,
+            "odom_noise_xy": b.odom_noise_xy,
+            "odom_noise_theta": b.odom_noise_theta,
+            "quantize_rpm": b.quantize_rpm,
+            "encoder_ticks": b.encoder_ticks,
+            "watchdog": self.watchdog,
+            "odom_period": self.odom_period,
+            "seed": self.seed,
+            "t0": self.t0,
+            "initial_pose": list(self.initial_pose),
+            "cmd_latency": self.cmd_latency.to_dict(),
+            "odom_latency": self.odom_latency.to_dict(),
+        }
+
+    def status(self, t: float | None = None) -> dict[str, Any]:
+        """Parameters, counters, flags and delay statistics as msgpack/JSON-able plain types.
+
+        Read-only: it does not advance the plant (``t`` only sets ``uptime``; default the plant time).
+        """
+        now = self.t if t is None else t
+        cmd_stats = self.cmd_queue.stats()
+        odom_stats = self.odom_queue.stats()
+        counters = dict(self.counters)
+        counters["dropped"] = cmd_stats["lost"]
+        counters["odom_dropped"] = odom_stats["lost"]
+        counters["odom_delivered"] = odom_stats["delivered"]
+        counters["rejected"] = dict(self.rejected)
+        counters["rejected_total"] = sum(self.rejected.values())
+        last = self._last_cmd
+        flags = self.flags
+        return {
+            "t": self.t,
+            "uptime": now - self.t0,
+            "params": self.params(),
+            "counters": counters,
+            "flags": flags,
+            "flag_names": flag_names(flags),
+            "last_command": None if last is None else {"seq": last.seq, "sent": last.sent, "applied": self._last_applied_at},
+            "watchdog": {"deadline": self._deadline, "last_timeout": self._last_timeout},
+            "true_pose": list(self.base.pose),
+            "odometry_pose": list(self.base.odometry_pose),
+            "setpoints": list(self.base.setpoints),
+            "wheel_velocities": list(self.base.wheel_velocities),
+            "latency": {"cmd": cmd_stats, "odom": odom_stats},
+        }

@@ -1,0 +1,1 @@
+"""The contract between the controller service and the plant: keys, messages, session, robot."""

@@ -1,0 +1,84 @@
+"""Zenoh session configuration: loopback-only peers unless the user says otherwise.
+
+The default is deliberately closed (see ``../shared/dependency-notes.md``): peer
+mode, no multicast scouting, no gossip, explicit ``tcp/127.0.0.1`` endpoints. The
+plant listens on ``port``; the controller connects to it (and may listen on its
+own port so third-party tools can reach it too). Connect retry starts at 100 ms
+so start order does not matter. A user JSON5 file replaces all of this, for a
+router, another host or TLS (see README, "Security").
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+LOOPBACK = "127.0.0.1"
+
+
+@dataclass(frozen=True, slots=True)
+class SessionConfig:
+    """Where a process listens and what it connects to.
+
+    Parameters
+    ----------
+    listen : list of str
+        Zenoh endpoints to listen on, e.g. ``["tcp/127.0.0.1:7447"]``.
+    connect : list of str
+        Endpoints to connect to.
+    config_file : Path or None
+        A Zenoh JSON5 configuration that replaces the default entirely.
+    """
+
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    config_file: Path | None = None
+
+    @classmethod
+    def plant(cls, port: int, host: str = LOOPBACK, config_file: Path | None = None) -> "SessionConfig":
+        """The plant's default: listen on ``tcp/host:port``."""
+        return cls(listen=(endpoint(port, host),), config_file=config_file)
+
+    @classmethod
+    def client(cls, port: int, host: str = LOOPBACK, listen_port: int | None = None, config_file: Path | None = None) -> "SessionConfig":
+        """A controller or tool: connect to the plant at ``tcp/host:port``."""
+        listen = () if listen_port is None else (endpoint(listen_port, LOOPBACK),)
+        return cls(listen=listen, connect=(endpoint(port, host),), config_file=config_file)
+
+    def to_zenoh(self) -> zenoh.Config:
+        """Build the ``zenoh.Config``."""
+        if self.config_file is not None:
+            path = Path(self.config_file)
+            if not path.is_file():
+                raise FileNotFoundError(f"Zenoh config file not found: {path}")
+            return zenoh.Config.from_file(str(path))
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps("peer"))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("scouting/gossip/enabled", "false")
+        conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        # Fast reconnect: the default back-off delays the first message by ~2.5 s
+        # when the connecting side starts first.
+        conf.insert_json5("connect/retry", json.dumps({"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}))
+        # connect/timeout_ms stays at Zenoh's default: with 0 a peer whose
+        # endpoint is not up yet at open() never retries (measured with 1.10.2:
+        # a client started before the plant never connected). open() still
+        # returns in ~0.5 s without the peer; start-up is gated on liveliness.
+        conf.insert_json5("connect/exit_on_failure", "false")
+        return conf
+
+
+def endpoint(port: int, host: str = LOOPBACK) -> str:
+    """``tcp/host:port``, validating the port."""
+    if not isinstance(port, int) or not (0 < port < 65536):
+        raise ValueError(f"invalid port {port!r}: must be 1-65535")
+    return f"tcp/{host}:{port}"
+
+
+def open_session(config: SessionConfig) -> zenoh.Session:
+    """Open a Zenoh session. Close it (``with`` or ``.close()``): an open session can hang exit."""
+    return zenoh.open(config.to_zenoh())

@@ -1,0 +1,276 @@
+"""One control tick as a pure object: odometry and time in, wheel command out.
+
+The same ``ControlLoop`` runs in every mode: in the in-process harness, in the
+lockstep node (simulated time) and in the real-time node (monotonic time). It
+holds the three axis controllers, the reference trajectory and ``J(theta)``, and
+keeps what the results need (tracking samples, commands, measured latencies).
+
+Per tick (paper Sec. 3.3):
+
+1. accept the odometry delivered since the last tick, dropping any whose
+   sequence number is not newer than the newest seen (reordered or duplicated:
+   counted), and measure the latency each newly acknowledged command saw,
+   ``cmd_applied - cmd_sent`` (both stamped by their senders' monotonic
+   clocks: meaningful on one host or with synchronised clocks);
+2. if there is no odometry yet, or the newest is older than ``stale_after``,
+   command zero and do not step the controllers (they would integrate an error
+   that is not being observed; the policy is ``stale_policy="stop"``);
+3. otherwise form the pose errors ``e = r(t) - pose`` (theta wrapped to
+   [-pi, pi)), step the x, y, theta controllers, and map ``(u_x, u_y, u_theta)``
+   to wheel speeds with ``J(theta)`` (eq. 23).
+
+Delay compensation (``predictor=True``) predicts the pose forward, from the
+odometry sampling instant to when the new command is expected to act, by
+integrating the commands still in flight through the kinematic model: a
+Smith-predictor-like step that needs no model of the controller, only of the
+robot, which ``snpid.protocol.robot`` already is.
+"""
+
+from __future__ import annotations
+
+import math
+from array import array
+from collections import deque
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from snpid.protocol.messages import Odometry, WheelCommand
+from snpid.protocol.robot import MecanumKinematics, integrate_twist, wrap_angle
+from snpid.service.controllers.base import AxisController
+from snpid.service.metrics import distribution, tracking_metrics
+from snpid.service.records import TickRecord
+from snpid.service.scenarios import Trajectory
+
+_NAN3 = (math.nan, math.nan, math.nan)
+_ZERO4 = (0.0, 0.0, 0.0, 0.0)
+_ZERO3 = (0.0, 0.0, 0.0)
+_NOSAT = (0, 0, 0)
+_NO_STATES: tuple[dict[str, float], dict[str, float], dict[str, float]] = ({}, {}, {})
+
+
+@dataclass(frozen=True, slots=True)
+class LoopConfig:
+    """Knobs of the control loop.
+
+    Parameters
+    ----------
+    period : float
+        Control period T, s (the paper's 0.05).
+    stale_after : float
+        Odometry older than this (now - sampled), s, is stale: the loop commands
+        zero and freezes the controllers until fresh odometry arrives.
+    wrap_theta : bool
+        Wrap the heading error to [-pi, pi) (the paper uses the plain difference;
+        identical for its scenarios, whose headings stay within +-pi/2).
+    predictor : bool
+        Delay compensation: predict the pose over the measured delay.
+    predict_delay : float or None
+        Command delay the predictor assumes, s; None = the running median of
+        the measured command latency (0 until one is measured).
+    record_states : bool
+        Put each controller's ``state()`` into the tick records (telemetry wants
+        them); without a consumer the node turns this off, saving ~4 us a tick.
+    """
+
+    period: float = 0.05
+    stale_after: float = 0.5
+    wrap_theta: bool = True
+    predictor: bool = False
+    predict_delay: float | None = None
+    record_states: bool = True
+
+    def __post_init__(self) -> None:
+        if not (self.period > 0 and math.isfinite(self.period)):
+            raise ValueError(f"period must be > 0, got {self.period}")
+        if not (self.stale_after > 0):
+            raise ValueError(f"stale_after must be > 0, got {self.stale_after}")
+        if self.predict_delay is not None and not (self.predict_delay >= 0 and math.isfinite(self.predict_delay)):
+            raise ValueError(f"predict_delay must be >= 0, got {self.predict_delay}")
+
+
+class ControlLoop:
+    """The controller side of one run.
+
+    Parameters
+    ----------
+    trajectory : callable
+        ``t -> (x_r, y_r, theta_r)`` with ``t`` seconds since ``t_start``.
+    controllers : (x, y, theta) axis controllers
+    kinematics : MecanumKinematics
+        The robot's kinematics (``snpid.protocol.robot``), for ``J(theta)``.
+    config : LoopConfig
+    t_start : float
+        Clock value at which the run starts (0 in simulated time; the
+        monotonic time of the first tick in real time).
+    u_limit : float or None
+        The axis command limit, for the saturation flag of the metrics.
+    """
+
+    def __init__(
+        self,
+        trajectory: Trajectory,
+        controllers: Sequence[AxisController],
+        kinematics: MecanumKinematics,
+        config: LoopConfig = LoopConfig(),
+        t_start: float = 0.0,
+        u_limit: float | None = None,
+    ) -> None:
+        if len(controllers) != 3:
+            raise ValueError("ControlLoop needs three controllers (x, y, theta)")
+        self.trajectory = trajectory
+        self.controllers = tuple(controllers)
+        self.kinematics = kinematics
+        self.config = config
+        self.t_start = t_start
+        self.u_limit = u_limit
+        self.reset(t_start)
+
+    # ------------------------------------------------------------------ state
+    def reset(self, t_start: float | None = None) -> None:
+        """Forget everything; controllers back to their initial weights."""
+        if t_start is not None:
+            self.t_start = t_start
+        for c in self.controllers:
+            c.reset()
+        self.step = 0
+        self.last_odom: Odometry | None = None
+        self._last_acked = -1
+        self.counters = {"ticks": 0, "stale_ticks": 0, "odom_received": 0, "odom_reordered": 0, "nonfinite_commands": 0}
+        # results: tracking samples at odometry instants, per-tick commands. Flat arrays of
+        # doubles (~90 B a tick in all), not lists of tuples (~600 B): a long real-time run
+        # should not grow by tens of MB an hour.
+        self.sample_t = array("d")
+        self.sample_pose = array("d")  # x, y, theta per sample
+        self.tick_u = array("d")  # u_x, u_y, u_theta per tick
+        self.tick_sat = array("b")  # saturated x, y, theta per tick
+        self.cmd_latencies = array("d")
+        self.odom_ages = array("d")
+        self._history: deque[tuple[int, float, tuple[float, float, float, float]]] = deque(maxlen=256)
+
+    # ------------------------------------------------------------------ tick
+    def tick(self, now: float, odometry: Iterable[Odometry] = ()) -> tuple[WheelCommand, TickRecord]:
+        """One control step at clock time ``now`` with the odometry delivered since the last."""
+        cmd_latency = None
+        for odom in odometry:
+            self.counters["odom_received"] += 1
+            last = self.last_odom
+            if last is not None and odom.seq <= last.seq:
+                self.counters["odom_reordered"] += 1
+                continue
+            self.last_odom = odom
+            self.sample_t.append(odom.sampled - self.t_start)
+            self.sample_pose.extend(odom.pose)
+            if odom.cmd_seq > self._last_acked and odom.cmd_applied is not None and odom.cmd_sent is not None:
+                self._last_acked = odom.cmd_seq
+                cmd_latency = odom.cmd_applied - odom.cmd_sent
+                self.cmd_latencies.append(cmd_latency)
+
+        t = now - self.t_start
+        ref = self.trajectory(t)
+        odom = self.last_odom
+        seq = self.step
+        self.step += 1
+        self.counters["ticks"] += 1
+        age = None if odom is None else now - odom.sampled
+        if age is not None:
+            self.odom_ages.append(age)
+
+        if odom is None or age > self.config.stale_after:  # type: ignore[operator]
+            self.counters["stale_ticks"] += 1
+            cmd = WheelCommand(seq=seq, sent=now, wheels=_ZERO4)
+            self._history.append((seq, now, _ZERO4))
+            states = tuple(c.state() for c in self.controllers) if self.config.record_states else _NO_STATES
+            self.tick_u.extend(_ZERO3)
+            self.tick_sat.extend(_NOSAT)
+            pose = _NAN3 if odom is None else odom.pose
+            return cmd, TickRecord(seq, t, ref, pose, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), _ZERO4, seq, states, True, -1 if odom is None else odom.seq, age, cmd_latency)  # type: ignore[arg-type]
+
+        pose = self._predict(odom, now) if self.config.predictor else odom.pose
+        ex = ref[0] - pose[0]
+        ey = ref[1] - pose[1]
+        eth = ref[2] - pose[2]
+        if self.config.wrap_theta:
+            eth = wrap_angle(eth)
+        cx, cy, cth = self.controllers
+        ux = cx.update(ex)
+        uy = cy.update(ey)
+        uth = cth.update(eth)
+        wheels = self.kinematics.wheels_from_world(pose[2], ux, uy, uth)
+        if not all(math.isfinite(w) for w in wheels):  # cannot happen with finite controllers; never send it
+            self.counters["nonfinite_commands"] += 1
+            wheels = _ZERO4
+        cmd = WheelCommand(seq=seq, sent=now, wheels=wheels)
+        self._history.append((seq, now, wheels))
+        states = (cx.state(), cy.state(), cth.state()) if self.config.record_states else _NO_STATES
+        self.tick_u.extend((ux, uy, uth))
+        self.tick_sat.extend((cx.saturated, cy.saturated, cth.saturated))
+        return cmd, TickRecord(seq, t, ref, pose, (ex, ey, eth), (ux, uy, uth), wheels, seq, states, False, odom.seq, age, cmd_latency)
+
+    # ------------------------------------------------------------------ prediction
+    def assumed_delay(self) -> float:
+        """The command delay the predictor uses, s."""
+        if self.config.predict_delay is not None:
+            return self.config.predict_delay
+        if not self.cmd_latencies:
+            return 0.0
+        recent = self.cmd_latencies[-50:]  # array slice: a copy of at most 50
+        return max(0.0, float(np.median(recent)))
+
+    def _predict(self, odom: Odometry, now: float) -> tuple[float, float, float]:
+        """Pose at ``now + d`` from odometry sampled earlier, integrating the commands in flight.
+
+        The command acknowledged by ``odom`` acts from the sampling instant; every
+        later command is assumed to act from ``sent + d`` (``d`` = assumed delay),
+        until the horizon ``now + d`` when the command computed now will act.
+        """
+        d = self.assumed_delay()
+        horizon = now + d
+        x, y, th = odom.pose
+        t = odom.sampled
+        if horizon <= t:
+            return odom.pose
+        limit = self.kinematics.geometry.wheel_limit
+        # wheels acting at the sampling instant: the acknowledged command's (or zero)
+        active: tuple[float, float, float, float] = odom.wheel_velocities
+        segments = [(max(t, sent + d), wheels) for seq, sent, wheels in self._history if seq > odom.cmd_seq]
+        segments.sort(key=lambda s: s[0])
+        for start, wheels in segments + [(horizon, active)]:
+            end = min(start, horizon)
+            if end > t:
+                vx, vy, om = self.kinematics.twist_from_wheels(*(max(-limit, min(limit, w)) for w in active))
+                x, y, th = integrate_twist(x, y, th, vx, vy, om, end - t)
+                t = end
+            if start >= horizon:
+                break
+            active = wheels
+        return (x, y, th)
+
+    # ------------------------------------------------------------------ results
+    def metrics(self, duration: float | None = None) -> dict:
+        """Tracking metrics over the samples with ``0 <= t_sample <= duration``."""
+        t = np.frombuffer(self.sample_t, dtype=float) if len(self.sample_t) else np.zeros(0)
+        poses = (np.frombuffer(self.sample_pose, dtype=float) if len(self.sample_pose) else np.zeros(0)).reshape(-1, 3)
+        keep = t >= -1e-9
+        if duration is not None:
+            keep &= t <= duration + 1e-9
+        t, poses = t[keep], poses[keep]
+        refs = np.array([self.trajectory(ti) for ti in t], dtype=float).reshape(-1, 3)
+        errors = refs - poses
+        if self.config.wrap_theta and errors.size:
+            errors[:, 2] = (errors[:, 2] + math.pi) % (2 * math.pi) - math.pi
+        u = np.asarray(self.tick_u, dtype=float).reshape(-1, 3)
+        sat = np.asarray(self.tick_sat, dtype=bool).reshape(-1, 3)
+        out = tracking_metrics(errors, refs, poses, u, sat, self.config.period)
+        out["samples"] = int(t.size)  # type: ignore[assignment]
+        return out
+
+    def timing(self) -> dict:
+        """Odometry age and measured command latency distributions, s."""
+        return {"odom_age": distribution(self.odom_ages), "command_latency": distribution(self.cmd_latencies)}
+
+    def series(self) -> dict[str, list]:
+        """The tracking samples as lists (for results files and plots)."""
+        p = self.sample_pose
+        return {"t": list(self.sample_t), "pose": [[p[i], p[i + 1], p[i + 2]] for i in range(0, len(p), 3)]}

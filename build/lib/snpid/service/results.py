@@ -1,0 +1,164 @@
+"""The versioned results schema: one JSON object per run, the same in every mode.
+
+Schema ``snpid.results`` version 1 (``docs/results-schema.md`` documents every field):
+
+``schema``, ``schema_version``
+``status``            ``"ok"``, ``"interrupted"`` (signal) or ``"failed"``; ``reason`` says why
+``mode``              ``inprocess`` | ``lockstep`` | ``realtime``
+``scenario``          name, source, duration, period, geometry, u_limit
+``controller``        name, seed, params (as used, after defaults and overrides)
+``loop``              stale_after, predictor, predict_delay, wrap_theta
+``latency``           the injected model per direction (``command``, ``odometry``)
+``metrics``           ``rms``/``mad``/``mad_about_mean``/``max_abs``/``overshoot``/``effort``/
+                      ``saturation_time``, each ``{x, y, theta}``; ``samples``
+``timing``            ``loop_lateness`` and ``odom_age`` and ``command_latency`` distributions
+                      (n, mean, p50, p90, p99, max; seconds), ``deadline_misses``, ``wall_duration``
+``applied_delays``    what the plant's delivery queues actually applied, per direction
+``counters``          ``controller`` and ``plant`` counters
+``versions``          package versions
+``series``            optional: sample times and poses
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+SCHEMA = "snpid.results"
+SCHEMA_VERSION = 1
+STATUSES = ("ok", "interrupted", "failed")
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of snpid and its dependencies, for the record."""
+    out = {"python": platform.python_version()}
+    for dist in ("snpid", "eclipse-zenoh", "numpy", "msgpack", "rerun-sdk", "typer"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def _clean(obj: Any) -> Any:
+    """JSON-safe copy: NaN/inf become null, tuples lists, numpy scalars floats."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, bool) or obj is None or isinstance(obj, str):
+        return obj
+    if isinstance(obj, int):
+        return int(obj)
+    if hasattr(obj, "item") and not isinstance(obj, (bytes, bytearray)):
+        try:
+            obj = obj.item()
+        except (ValueError, TypeError):
+            return str(obj)
+        return _clean(obj)
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Path):
+        return str(obj)
+    return str(obj)
+
+
+def build_results(
+    *,
+    mode: str,
+    scenario: dict[str, Any],
+    controller: dict[str, Any],
+    loop: dict[str, Any],
+    latency: dict[str, Any],
+    metrics: dict[str, Any],
+    timing: dict[str, Any],
+    counters: dict[str, Any],
+    applied_delays: dict[str, Any] | None = None,
+    status: str = "ok",
+    reason: str | None = None,
+    series: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Assemble a results object (JSON-safe)."""
+    if status not in STATUSES:
+        raise ValueError(f"status must be one of {STATUSES}, got {status!r}")
+    obj: dict[str, Any] = {
+        "schema": SCHEMA,
+        "schema_version": SCHEMA_VERSION,
+        "status": status,
+        "reason": reason,
+        "mode": mode,
+        "scenario": scenario,
+        "controller": controller,
+        "loop": loop,
+        "latency": latency,
+        "metrics": metrics,
+        "timing": timing,
+        "applied_delays": applied_delays or {},
+        "counters": counters,
+        "versions": package_versions(),
+    }
+    if series is not None:
+        obj["series"] = series
+    if extra:
+        obj.update(extra)
+    return _clean(obj)
+
+
+def write_results(path: str | Path, results: dict[str, Any]) -> Path:
+    """Write atomically (temp file + rename), so a reader never sees half a file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        os.chmod(tmp, 0o644)  # mkstemp makes it private; results are for sharing
+        with os.fdopen(fd, "w") as handle:
+            json.dump(results, handle, indent=2, allow_nan=False)
+            handle.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return path
+
+
+def validate_results(obj: Any) -> dict[str, Any]:
+    """Check the schema header and the required keys; return ``obj`` or raise ValueError."""
+    if not isinstance(obj, dict):
+        raise ValueError("results must be a JSON object")
+    if obj.get("schema") != SCHEMA or obj.get("schema_version") != SCHEMA_VERSION:
+        raise ValueError(f"not a {SCHEMA} v{SCHEMA_VERSION} results object: {obj.get('schema')!r} v{obj.get('schema_version')!r}")
+    for key in ("status", "mode", "scenario", "controller", "metrics", "timing", "counters", "versions"):
+        if key not in obj:
+            raise ValueError(f"results object lacks {key!r}")
+    for measure in ("rms", "mad"):
+        for axis in ("x", "y", "theta"):
+            if axis not in obj["metrics"].get(measure, {}):
+                raise ValueError(f"results metrics.{measure}.{axis} missing")
+    return obj
+
+
+def load_results(path: str | Path) -> dict[str, Any]:
+    """Read and validate a results file."""
+    with Path(path).open() as handle:
+        return validate_results(json.load(handle))
+
+
+def dumps(results: dict[str, Any]) -> str:
+    """The one-line JSON form used for ``--json`` on stdout."""
+    return json.dumps(results, allow_nan=False, separators=(",", ":"))
+
+
+def eprint(*args: Any) -> None:
+    """Print to stderr (stdout is reserved for ``--json``)."""
+    print(*args, file=sys.stderr)

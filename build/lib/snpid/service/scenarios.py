@@ -1,0 +1,247 @@
+"""The scenario registry: the paper's test trajectories with their parameters.
+
+A scenario names a reference trajectory, a duration, the control period, the
+robot geometry, the output saturation and the controller parameters of the
+paper section it comes from. Everything can be overridden from the CLI.
+
+The paper writes every trajectory as a function of ``k``. Its sampling time is
+T = 0.05 s; read as a step index, ``x_r = 0.05 k`` would be a 1 m/s ramp and the
+rose curve would turn once every 2 s, which none of the printed gains could
+follow to the millimetre errors of Tables 1-2. ``k`` is therefore read as time
+in seconds (``k = t``); ``docs/paper-notes.md`` shows the PID rows under both
+readings. Durations are not printed either: the deterministic PID's heading
+errors (theta is decoupled from x and y) fit Table 1 at 82 s and Table 2 at
+76 s, and those are the durations used (``docs/paper-notes.md``, "Durations").
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from bisect import bisect_right
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable
+
+Trajectory = Callable[[float], tuple[float, float, float]]
+
+PERIOD = 0.05  # s, every test in the paper
+
+
+def sinusoid(t: float) -> tuple[float, float, float]:
+    """Sec. 4.1: x_r = 0.05k, y_r = 0.2 sin((1/0.5) x_r pi), theta_r = pi/8."""
+    x = 0.05 * t
+    return (x, 0.2 * math.sin((1.0 / 0.5) * x * math.pi), math.pi / 8.0)
+
+
+def rose(t: float) -> tuple[float, float, float]:
+    """Sec. 4.1: a = 0.2 + 0.05 cos(3 (0.05) k pi), x_r = a cos(0.05 k pi), y_r = a sin(0.05 k pi), theta_r = pi/4."""
+    a = 0.2 + 0.05 * math.cos(3.0 * 0.05 * t * math.pi)
+    return (a * math.cos(0.05 * t * math.pi), a * math.sin(0.05 * t * math.pi), math.pi / 4.0)
+
+
+def trapezoid(t: float) -> tuple[float, float, float]:
+    """Sec. 4.2: x_r = 0.1k, b = 3.0 + 0.3 sin((1/1.5) x_r pi), y_r = clip(b, -3.2, 3.2), theta_r = pi/3."""
+    x = 0.1 * t
+    b = 3.0 + 0.3 * math.sin((1.0 / 1.5) * x * math.pi)
+    y = 3.2 if b >= 3.2 else (-3.2 if b < -3.2 else b)
+    return (x, y, math.pi / 3.0)
+
+
+def exp_sinusoid(t: float) -> tuple[float, float, float]:
+    """Sec. 4.3: x_r = 0.1k, y_r = 0.2 sin(x_r pi), theta_r = -pi/4."""
+    x = 0.1 * t
+    return (x, 0.2 * math.sin(x * math.pi), -math.pi / 4.0)
+
+
+def exp_rose(t: float) -> tuple[float, float, float]:
+    """Sec. 4.3: a = 0.2 + 0.05 cos(5 (0.1) k pi), x_r = 2.5 + a cos(0.1 k pi), y_r = 2.5 + a sin(0.1 k pi), theta_r = pi/4."""
+    a = 0.2 + 0.05 * math.cos(5.0 * 0.1 * t * math.pi)
+    return (2.5 + a * math.cos(0.1 * t * math.pi), 2.5 + a * math.sin(0.1 * t * math.pi), math.pi / 4.0)
+
+
+class CsvTrajectory:
+    """A user trajectory from a CSV file with header ``t,x,y,theta``, linearly interpolated.
+
+    Before the first row the first pose holds; after the last row the last pose
+    holds. ``t`` must be finite and strictly increasing.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        rows: list[tuple[float, float, float, float]] = []
+        try:
+            with self.path.open(newline="") as handle:
+                reader = csv.DictReader(handle)
+                missing = {"t", "x", "y", "theta"} - set(reader.fieldnames or ())
+                if missing:
+                    raise ValueError(f"{self.path}: CSV trajectory needs columns t,x,y,theta; missing {','.join(sorted(missing))}")
+                for line, row in enumerate(reader, start=2):
+                    try:
+                        values = tuple(float(row[c]) for c in ("t", "x", "y", "theta"))
+                    except (TypeError, ValueError):
+                        raise ValueError(f"{self.path}:{line}: not a number in {dict(row)}") from None
+                    if not all(math.isfinite(v) for v in values):
+                        raise ValueError(f"{self.path}:{line}: non-finite value in {dict(row)}")
+                    if rows and values[0] <= rows[-1][0]:
+                        raise ValueError(f"{self.path}:{line}: t = {values[0]} is not after {rows[-1][0]}")
+                    rows.append(values)  # type: ignore[arg-type]
+        except OSError as exc:
+            raise ValueError(f"cannot read CSV trajectory {self.path}: {exc.strerror}") from None
+        if not rows:
+            raise ValueError(f"{self.path}: CSV trajectory has no rows")
+        self._t = [r[0] for r in rows]
+        self._rows = rows
+
+    @property
+    def end(self) -> float:
+        return self._t[-1]
+
+    def __call__(self, t: float) -> tuple[float, float, float]:
+        i = bisect_right(self._t, t)
+        if i == 0:
+            return self._rows[0][1:]
+        if i == len(self._rows):
+            return self._rows[-1][1:]
+        t0, x0, y0, h0 = self._rows[i - 1]
+        t1, x1, y1, h1 = self._rows[i]
+        f = (t - t0) / (t1 - t0)
+        return (x0 + f * (x1 - x0), y0 + f * (y1 - y0), h0 + f * (h1 - h0))
+
+
+# Controller parameters of the paper's sections, as overrides of the registry
+# defaults (snpid.service.controllers; which are Sec. 4.1's values).
+_SIM_PARAMS: dict[str, dict[str, Any]] = {}
+_EXP_PARAMS: dict[str, dict[str, Any]] = {
+    "pid": {"kp": {"x": 1.5, "y": 1.5, "theta": 0.5}, "ki": {"x": 0.5, "y": 0.5, "theta": 0.3}, "kd": {"x": 0.01, "y": 0.01, "theta": 0.01}},
+    "pid-aw": {"kp": {"x": 1.5, "y": 1.5, "theta": 0.5}, "ki": {"x": 0.5, "y": 0.5, "theta": 0.3}, "kd": {"x": 0.01, "y": 0.01, "theta": 0.01}},
+    # eta in weight order (KP, KI, KD): the paper's eta1 = eta3 = 0.2, eta2 = 0.01
+    "ekf-snpid": {"eta": [0.2, 0.01, 0.2]},
+}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A test case: trajectory, timing, robot and controller parameters.
+
+    Parameters
+    ----------
+    name, description, source : str
+        Registry name, one line of description, where in the paper it comes from.
+    trajectory : callable
+        ``t -> (x_r, y_r, theta_r)``, t in seconds since the start.
+    duration : float
+        Seconds.
+    period : float
+        Control period T, s.
+    geometry : str
+        ``snpid.protocol.robot.PRESETS`` name.
+    u_limit : float or None
+        Saturation of each axis command (m/s, m/s, rad/s); None = none.
+    controller_params : dict
+        Per controller name, overrides of the registry defaults.
+    default_controllers : tuple of str
+        The controllers the paper compares on this scenario (``snpid paper``).
+    initial_pose : (x, y, theta)
+        Where the robot starts (the plant's initial pose), m and rad.
+    """
+
+    name: str
+    description: str
+    source: str
+    trajectory: Trajectory
+    duration: float
+    period: float = PERIOD
+    geometry: str = "paper-sim"
+    u_limit: float | None = None
+    controller_params: dict[str, dict[str, Any]] = field(default_factory=dict)
+    default_controllers: tuple[str, ...] = ("pid", "bp-pidnn", "hr-pidnn", "ekf-snpid")
+    initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"scenario duration must be > 0, got {self.duration}")
+        if not (math.isfinite(self.period) and self.period > 0):
+            raise ValueError(f"scenario period must be > 0, got {self.period}")
+        if self.u_limit is not None and not (self.u_limit > 0):
+            raise ValueError(f"scenario u_limit must be > 0 or None, got {self.u_limit}")
+
+    @property
+    def steps(self) -> int:
+        """Number of control ticks: ``t = k T`` for ``k = 0 .. steps-1``."""
+        return int(round(self.duration / self.period))
+
+    def params_for(self, controller: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+        """Parameters for ``controller`` on this scenario: scenario values, then ``overrides``; ``limit`` from ``u_limit``."""
+        params: dict[str, Any] = {"limit": self.u_limit}
+        params.update(self.controller_params.get(controller, {}))
+        if overrides:
+            params.update(overrides)
+        return params
+
+    def with_overrides(self, **changes: Any) -> "Scenario":
+        """A copy with fields replaced (None values are ignored)."""
+        return replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s
+    for s in (
+        Scenario("sinusoid", "sinusoid along x at 0.05 m/s, theta_r = pi/8", "Sec. 4.1.1, Table 1", sinusoid, 82.0, controller_params=_SIM_PARAMS),
+        Scenario("rose", "rose curve around the origin, theta_r = pi/4", "Sec. 4.1.2, Table 2", rose, 76.0, controller_params=_SIM_PARAMS),
+        Scenario(
+            "trapezoid",
+            "trapezoid with a 3 m offset in y, saturation 0.3, theta_r = pi/3",
+            "Sec. 4.2, Fig. 17",
+            trapezoid,
+            60.0,
+            u_limit=0.3,
+            controller_params=_SIM_PARAMS,
+            default_controllers=("pid", "pid-aw", "ekf-snpid"),
+        ),
+        Scenario(
+            "exp-sinusoid",
+            "experiment sinusoid at 0.1 m/s, theta_r = -pi/4, youBot geometry",
+            "Sec. 4.3.1, Table 3",
+            exp_sinusoid,
+            40.0,
+            geometry="paper-exp",
+            u_limit=0.3,
+            controller_params=_EXP_PARAMS,
+            default_controllers=("pid-aw", "ekf-snpid"),
+        ),
+        Scenario(
+            "exp-rose",
+            "experiment rose curve offset to (2.5, 2.5), theta_r = pi/4",
+            "Sec. 4.3.2, Table 4",
+            exp_rose,
+            40.0,
+            geometry="paper-exp",
+            u_limit=0.3,
+            controller_params=_EXP_PARAMS,
+            default_controllers=("pid-aw", "ekf-snpid"),
+            # The robot starts at the rose's centre: from the origin PID-AW's x/y RMS would be
+            # ~20x Table 4 and saturation would last 8.5 s, not the "first 4 seconds" of Sec. 4.3.2
+            # (docs/paper-notes.md).
+            initial_pose=(2.5, 2.5, 0.0),
+        ),
+    )
+}
+
+
+def get_scenario(name: str) -> Scenario:
+    """The scenario ``name``, or one built from a CSV trajectory when ``name`` ends with ``.csv``."""
+    if name in SCENARIOS:
+        return SCENARIOS[name]
+    if name.lower().endswith(".csv"):
+        traj = CsvTrajectory(name)
+        return Scenario(
+            Path(name).stem,
+            f"user trajectory from {name}",
+            "user CSV",
+            traj,
+            duration=max(traj.end, PERIOD),
+            geometry="youbot",
+            default_controllers=("pid", "pid-aw", "ekf-snpid"),
+        )
+    raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)} or give a t,x,y,theta CSV file")

@@ -1,0 +1,89 @@
+"""A fixed-rate scheduler on absolute monotonic deadlines.
+
+Deadline ``k`` is ``start + k * period``, computed from ``k`` (not accumulated),
+so the rate never drifts. ``time.sleep`` wakes 0.1-0.2 ms late on these
+machines, so the scheduler sleeps until ``spin`` seconds before the deadline and
+then spins (see ``../shared/dependency-notes.md``). A tick that starts more than
+one period late skips the deadlines it missed instead of bursting to catch up,
+and counts them: the robot wants the newest command, not a backlog.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable
+
+from snpid.service.metrics import distribution
+
+
+class DeadlineScheduler:
+    """Wait for successive absolute deadlines and measure lateness.
+
+    Parameters
+    ----------
+    period : float
+        Seconds between deadlines.
+    start : float or None
+        Monotonic time of deadline 0 (default: now).
+    spin : float
+        Sleep until this long before the deadline, then busy-wait (s). 0 = sleep only.
+    clock, sleep : callables
+        ``time.monotonic`` and ``time.sleep``; injectable for tests of the logic.
+    """
+
+    def __init__(
+        self,
+        period: float,
+        start: float | None = None,
+        spin: float = 0.001,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        if not (period > 0 and math.isfinite(period)):
+            raise ValueError(f"period must be > 0, got {period}")
+        self.period = period
+        self.clock = clock
+        self.sleep = sleep
+        self.spin = max(0.0, spin)
+        self.start = clock() if start is None else start
+        self.k = 0
+        self.missed = 0
+        self.lateness: list[float] = []
+
+    def deadline(self, k: int | None = None) -> float:
+        return self.start + (self.k if k is None else k) * self.period
+
+    def wait(self) -> tuple[int, float, float]:
+        """Block until the next deadline; return ``(k, deadline, now)``.
+
+        Lateness ``now - deadline`` is recorded for every tick.
+        """
+        deadline = self.deadline()
+        now = self.clock()
+        if now < deadline:
+            coarse = deadline - now - self.spin
+            if coarse > 0:
+                self.sleep(coarse)
+            now = self.clock()
+            while now < deadline:
+                now = self.clock()
+        late = now - deadline
+        if late > self.period:
+            skipped = int(late // self.period)
+            self.missed += skipped
+            self.k += skipped
+            deadline = self.deadline()
+            late = now - deadline
+        k = self.k
+        self.lateness.append(late)
+        self.k += 1
+        return k, deadline, now
+
+    def time_left(self) -> float:
+        """Seconds until the next deadline (negative if already late)."""
+        return self.deadline() - self.clock()
+
+    def report(self) -> dict:
+        """Lateness distribution (s) and the number of missed deadlines."""
+        return {"loop_lateness": distribution(self.lateness), "deadline_misses": self.missed, "ticks": len(self.lateness)}
