@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -59,8 +60,11 @@ def test_no_source_file_imports_an_old_top_level_name() -> None:
 @pytest.mark.integration
 def test_the_wheel_installs_everything_under_snpid(tmp_path: Path) -> None:
     """A package shipping its own ``cli/`` cannot overwrite ours: the wheel has nothing outside ``snpid/``."""
+    # build from a copy: setuptools writes build/ into the source tree
+    src = tmp_path / "src"
+    shutil.copytree(REPO_ROOT, src, ignore=shutil.ignore_patterns(".git", ".venv", "venv", "build", "*.egg-info", "__pycache__", ".hypothesis", ".pytest_cache", "runs", "out"))
     proc = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(tmp_path), str(REPO_ROOT)],
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(tmp_path), str(src)],
         capture_output=True,
         text=True,
         timeout=300,
