@@ -60,42 +60,33 @@ def exp_rose(t: float) -> tuple[float, float, float]:
     return (2.5 + a * math.cos(0.1 * t * math.pi), 2.5 + a * math.sin(0.1 * t * math.pi), math.pi / 4.0)
 
 
+CSV_COLUMNS = ("t", "x", "y", "theta")
+# A waypoint farther than this (m, or rad for theta) is a unit error or garbage, not a trajectory:
+# a 1e308 waypoint would make every error infinite and the run meaningless.
+CSV_MAX_ABS = 1.0e4
+
+
 class CsvTrajectory:
-    """A user trajectory from a CSV file with header ``t,x,y,theta``, linearly interpolated.
+    """A user trajectory: rows ``t, x, y, theta``, linearly interpolated.
 
     Before the first row the first pose holds; after the last row the last pose
-    holds. ``t`` must be finite and strictly increasing.
+    holds. Build one with :func:`parse_trajectory_csv` (text) or
+    :func:`load_trajectory_csv` (a file, parsed once per process).
     """
 
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        rows: list[tuple[float, float, float, float]] = []
-        try:
-            with self.path.open(newline="") as handle:
-                reader = csv.DictReader(handle)
-                missing = {"t", "x", "y", "theta"} - set(reader.fieldnames or ())
-                if missing:
-                    raise ValueError(f"{self.path}: CSV trajectory needs columns t,x,y,theta; missing {','.join(sorted(missing))}")
-                for line, row in enumerate(reader, start=2):
-                    try:
-                        values = tuple(float(row[c]) for c in ("t", "x", "y", "theta"))
-                    except (TypeError, ValueError):
-                        raise ValueError(f"{self.path}:{line}: not a number in {dict(row)}") from None
-                    if not all(math.isfinite(v) for v in values):
-                        raise ValueError(f"{self.path}:{line}: non-finite value in {dict(row)}")
-                    if rows and values[0] <= rows[-1][0]:
-                        raise ValueError(f"{self.path}:{line}: t = {values[0]} is not after {rows[-1][0]}")
-                    rows.append(values)  # type: ignore[arg-type]
-        except OSError as exc:
-            raise ValueError(f"cannot read CSV trajectory {self.path}: {exc.strerror}") from None
-        if not rows:
-            raise ValueError(f"{self.path}: CSV trajectory has no rows")
+    def __init__(self, rows: list[tuple[float, float, float, float]], source: str = "<csv>") -> None:
+        if len(rows) < 2:
+            raise ValueError(f"{source}: a CSV trajectory needs at least two rows, got {len(rows)}")
+        self.source = source
         self._t = [r[0] for r in rows]
         self._rows = rows
 
     @property
     def end(self) -> float:
         return self._t[-1]
+
+    def __len__(self) -> int:
+        return len(self._rows)
 
     def __call__(self, t: float) -> tuple[float, float, float]:
         i = bisect_right(self._t, t)
@@ -107,6 +98,76 @@ class CsvTrajectory:
         t1, x1, y1, h1 = self._rows[i]
         f = (t - t0) / (t1 - t0)
         return (x0 + f * (x1 - x0), y0 + f * (y1 - y0), h0 + f * (h1 - h0))
+
+
+def parse_trajectory_csv(text: str, source: str = "<csv>") -> CsvTrajectory:
+    """Parse a ``t,x,y,theta`` CSV (pure: text in, trajectory out); ValueError naming ``source:line``.
+
+    The header is exactly the four columns, in any order (a UTF-8 byte-order mark, as Excel
+    writes, is ignored); every row has four finite numbers; ``t`` strictly increases and the
+    last ``t`` is at least one control period; at least two rows; ``|x|, |y|, |theta|`` at most
+    ``CSV_MAX_ABS``.
+    """
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    reader = csv.reader(text.splitlines())
+    header = next(reader, None)
+    names = [h.strip() for h in header] if header else []
+    missing = set(CSV_COLUMNS) - set(names)
+    if missing:
+        raise ValueError(f"{source}:1: CSV trajectory needs columns t,x,y,theta; missing {','.join(sorted(missing))}")
+    extra = [n for n in names if n not in CSV_COLUMNS]
+    if extra or len(names) != len(CSV_COLUMNS):
+        what = f"unexpected column(s) {','.join(extra)}" if extra else "a column twice"
+        raise ValueError(f"{source}:1: CSV trajectory has exactly the columns t,x,y,theta; found {what}")
+    order = [names.index(c) for c in CSV_COLUMNS]
+    rows: list[tuple[float, float, float, float]] = []
+    for line, row in enumerate(reader, start=2):
+        if not row or all(not cell.strip() for cell in row):
+            continue  # a blank line (a trailing newline, an editor's habit)
+        if len(row) != len(CSV_COLUMNS):
+            raise ValueError(f"{source}:{line}: expected 4 values (t,x,y,theta), got {len(row)}: {','.join(row)[:80]}")
+        try:
+            values = tuple(float(row[i]) for i in order)
+        except ValueError:
+            raise ValueError(f"{source}:{line}: not a number in {','.join(row)[:80]}") from None
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"{source}:{line}: non-finite value in {','.join(row)[:80]}")
+        if any(abs(v) > CSV_MAX_ABS for v in values[1:]):
+            raise ValueError(f"{source}:{line}: a waypoint beyond +-{CSV_MAX_ABS:g} (m or rad) in {','.join(row)[:80]}")
+        if rows and values[0] <= rows[-1][0]:
+            raise ValueError(f"{source}:{line}: t = {values[0]:g} is not after {rows[-1][0]:g} (t must strictly increase)")
+        rows.append(values)  # type: ignore[arg-type]
+    if len(rows) < 2:
+        raise ValueError(f"{source}: a CSV trajectory needs at least two rows, got {len(rows)}")
+    if rows[-1][0] < PERIOD:
+        raise ValueError(f"{source}:{line}: the trajectory ends at t = {rows[-1][0]:g} s; it must reach at least one control period ({PERIOD:g} s): t counts seconds from the start of the run")
+    return CsvTrajectory(rows, source)
+
+
+# One parse per file and process: a scenario is resolved many times (options, loop, results), and
+# a 300k-row CSV takes about a second. Keyed by the file's identity, so an edited file is re-read.
+_CSV_CACHE: dict[tuple[str, int, int], CsvTrajectory] = {}
+
+
+def load_trajectory_csv(path: str | Path) -> CsvTrajectory:
+    """Read and parse a CSV trajectory file, once per process for an unchanged file."""
+    p = Path(path)
+    try:
+        st = p.stat()
+        key = (str(p.resolve()), st.st_mtime_ns, st.st_size)
+        if key in _CSV_CACHE:
+            return _CSV_CACHE[key]
+        text = p.read_text(encoding="utf-8-sig")
+    except OSError as exc:
+        raise ValueError(f"cannot read CSV trajectory {p}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{p}: not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
+    traj = parse_trajectory_csv(text, str(p))
+    while len(_CSV_CACHE) >= 8:  # a sweep worker may run a few CSV scenarios; old versions go
+        del _CSV_CACHE[next(iter(_CSV_CACHE))]
+    _CSV_CACHE[key] = traj
+    return traj
 
 
 # Controller parameters of the paper's sections, as overrides of the registry
@@ -234,13 +295,13 @@ def get_scenario(name: str) -> Scenario:
     if name in SCENARIOS:
         return SCENARIOS[name]
     if name.lower().endswith(".csv"):
-        traj = CsvTrajectory(name)
+        traj = load_trajectory_csv(name)
         return Scenario(
             Path(name).stem,
             f"user trajectory from {name}",
             "user CSV",
             traj,
-            duration=max(traj.end, PERIOD),
+            duration=traj.end,
             geometry="youbot",
             default_controllers=("pid", "pid-aw", "ekf-snpid"),
         )

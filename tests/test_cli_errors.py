@@ -25,6 +25,10 @@ def cases(tmp: Path) -> list[tuple[list[str], str]]:
     (tmp / "not-a-number.csv").write_text("t,x,y,theta\n0,0,0,0\n1,abc,0,0\n")
     (tmp / "no-columns.csv").write_text("time;x\n0;1\n")
     (tmp / "not-increasing.csv").write_text("t,x,y,theta\n0,0,0,0\n0,1,0,0\n")
+    (tmp / "ragged.csv").write_text("t,x,y,theta\n0,0,0,0\n1,0.1,0\n")
+    (tmp / "extra-column.csv").write_text("t,x,y,theta,v\n0,0,0,0,1\n1,0.1,0,0,1\n")
+    (tmp / "one-row.csv").write_text("t,x,y,theta\n0,0,0,0\n")
+    (tmp / "all-negative.csv").write_text("t,x,y,theta\n-2,0,0,0\n-1,0.1,0,0\n")
     (tmp / "bad.json5").write_text('{ mode: "peer", listen: ')
     (tmp / "good.csv").write_text(GOOD_CSV)
     csv = lambda name: str(tmp / name)  # noqa: E731
@@ -36,6 +40,10 @@ def cases(tmp: Path) -> list[tuple[list[str], str]]:
         (["run", csv("no-columns.csv")], "needs columns t,x,y,theta"),
         (["run", csv("not-increasing.csv")], "not-increasing.csv:3"),
         (["run", csv("missing.csv")], "missing.csv"),
+        (["run", csv("ragged.csv")], "ragged.csv:3: expected 4 values"),
+        (["run", csv("extra-column.csv")], "extra-column.csv:1: "),
+        (["run", csv("one-row.csv")], "at least two rows"),
+        (["run", csv("all-negative.csv")], "all-negative.csv:3: the trajectory ends at t = -1 s"),
         # the network impairment
         ([*run, "--latency", "-5ms"], "'-5ms'"),
         ([*run, "--jitter", "-1"], "--jitter"),
@@ -105,6 +113,6 @@ def test_bad_arguments_and_config_files_are_one_line_exit_2(tmp_path, subprocess
 def test_good_csv_trajectory_is_accepted(tmp_path, subprocess_env) -> None:
     """The counterpart of the CSV cases above: the same format, valid, runs (in process, 1 s)."""
     path = tmp_path / "good.csv"
-    path.write_text(GOOD_CSV)
+    path.write_bytes(b"\xef\xbb\xbf" + GOOD_CSV.replace("\n", "\r\n").encode())  # as Excel exports it: BOM, CRLF
     proc = subprocess.run([sys.executable, "-m", "snpid.cli", "run", str(path), "--mode", "inprocess", "--rerun", "off", "--json", "--duration", "1"], cwd=REPO_ROOT, env=subprocess_env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr

@@ -17,7 +17,7 @@ from snpid.service.controllers import make_controllers
 from snpid.service.lockstep import run_lockstep
 from snpid.service.loop import ControlLoop, LoopConfig
 from snpid.service.metrics import mad, mad_about_mean, overshoot, percent_error, rms
-from snpid.service.scenarios import SCENARIOS, CsvTrajectory, get_scenario, rose, sinusoid, trapezoid
+from snpid.service.scenarios import SCENARIOS, get_scenario, load_trajectory_csv, rose, sinusoid, trapezoid
 from snpid.service.scheduler import DeadlineScheduler
 
 KIN = MecanumKinematics(geometry("paper-sim"))
@@ -146,15 +146,54 @@ def test_scenario_registry_and_overrides() -> None:
 def test_csv_trajectory_interpolates_and_rejects_bad_files(tmp_path) -> None:
     good = tmp_path / "path.csv"
     good.write_text("t,x,y,theta\n0,0,0,0\n2,1,2,0.5\n")
-    traj = CsvTrajectory(good)
+    traj = load_trajectory_csv(good)
     assert traj(1.0) == pytest.approx((0.5, 1.0, 0.25))
     assert traj(-1.0) == (0.0, 0.0, 0.0) and traj(5.0) == (1.0, 2.0, 0.5)
     assert get_scenario(str(good)).duration == 2.0
-    for text, match in (("t,x,y\n0,0,0\n", "missing theta"), ("t,x,y,theta\n0,0,0,zero\n", "not a number"), ("t,x,y,theta\n1,0,0,0\n1,0,0,0\n", "not after"), ("t,x,y,theta\n0,nan,0,0\n", "non-finite"), ("t,x,y,theta\n", "no rows")):
-        bad = tmp_path / "bad.csv"
+    cases = (
+        ("t,x,y\n0,0,0\n1,0,0\n", ":1: .*missing theta"),
+        ("t,x,y,theta,speed\n0,0,0,0,1\n1,0,0,0,1\n", ":1: .*unexpected column.*speed"),
+        ("t,x,y,theta\n0,0,0,0\n1,0,0,zero\n", ":3: not a number"),
+        ("t,x,y,theta\n1,0,0,0\n1,0,0,0\n", ":3: t = 1 is not after 1"),
+        ("t,x,y,theta\n0,nan,0,0\n1,0,0,0\n", ":2: non-finite"),
+        ("t,x,y,theta\n0,0,0,0\n1,1e308,0,0\n", ":3: a waypoint beyond"),
+        ("t,x,y,theta\n0,0,0,0\n1,0,0\n", ":3: expected 4 values .* got 3"),
+        ("t,x,y,theta\n0,0,0,0\n1,0,0,0,9\n", ":3: expected 4 values .* got 5"),
+        ("t,x,y,theta\n", "at least two rows, got 0"),
+        ("t,x,y,theta\n0,1,2,3\n", "at least two rows, got 1"),
+        ("t,x,y,theta\n-3,0,0,0\n-1,1,0,0\n", ":3: the trajectory ends at t = -1 s"),
+    )
+    for i, (text, match) in enumerate(cases):
+        bad = tmp_path / f"bad{i}.csv"
         bad.write_text(text)
         with pytest.raises(ValueError, match=match):
-            CsvTrajectory(bad)
+            load_trajectory_csv(bad)
+        with pytest.raises(ValueError, match=match):  # the same from the registry, as every command sees it
+            get_scenario(str(bad))
+
+
+def test_csv_trajectory_accepts_excel_exports_and_any_column_order(tmp_path) -> None:
+    bom = tmp_path / "excel.csv"
+    bom.write_bytes("\ufeffx,t,theta,y\r\n0,0,0,0\r\n1,2,0.5,2\r\n\r\n".encode("utf-8"))
+    traj = load_trajectory_csv(bom)
+    assert traj(1.0) == pytest.approx((0.5, 1.0, 0.25))
+    assert len(traj) == 2
+
+
+def test_csv_trajectory_is_parsed_once_per_process_and_reread_when_edited(tmp_path, monkeypatch) -> None:
+    import snpid.service.scenarios as scenarios
+
+    path = tmp_path / "path.csv"
+    path.write_text("t,x,y,theta\n0,0,0,0\n2,1,2,0.5\n")
+    calls = []
+    real = scenarios.parse_trajectory_csv
+    monkeypatch.setattr(scenarios, "parse_trajectory_csv", lambda text, source: calls.append(source) or real(text, source))
+    for _ in range(5):
+        get_scenario(str(path)).trajectory(1.0)
+    assert len(calls) == 1
+    path.write_text("t,x,y,theta\n0,0,0,0\n4,1,2,0.5\n")  # a different size: a new file identity
+    assert get_scenario(str(path)).duration == 4.0
+    assert len(calls) == 2
 
 
 # --------------------------------------------------------------------------- metrics
