@@ -23,10 +23,8 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import platform
 import sys
-import tempfile
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -113,23 +111,15 @@ def build_results(
 
 
 def write_results(path: str | Path, results: dict[str, Any]) -> Path:
-    """Write atomically (temp file + rename), so a reader never sees half a file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; results are for sharing
-        with os.fdopen(fd, "w") as handle:
-            json.dump(results, handle, indent=2, allow_nan=False)
-            handle.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return path
+    """Write the results JSON by :func:`snpid.protocol.outputs.write_output`'s rule.
+
+    A regular file is replaced atomically (a reader never sees half a file); a device, a
+    FIFO or ``/dev/stdout`` is written in place, never replaced; a symlink writes its
+    target. Raises :class:`~snpid.protocol.outputs.OutputError` (one line) on failure.
+    """
+    from snpid.protocol.outputs import write_output
+
+    return write_output(path, json.dumps(results, indent=2, allow_nan=False) + "\n", what="results")
 
 
 def validate_results(obj: Any) -> dict[str, Any]:
