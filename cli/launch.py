@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import signal as signals
 import subprocess
 import sys
@@ -136,16 +137,22 @@ def run_networked(
     stderr: Any = None,
     handle_signals: bool = True,
     stop: threading.Event | None = None,
+    keep_workdir: bool = False,
 ) -> tuple[dict[str, Any], int]:
     """Run one scenario as two processes over Zenoh; return ``(results, exit_code)``.
 
     ``stop``: setting it interrupts the run like Ctrl-C (the controller still writes its results).
+    ``workdir``: where the children write their files (``controller.json``, ``plant-status.json``).
+    Without one, a ``snpid-run-*`` folder in the temp directory is made and removed after a
+    run that ended ``ok``; after any other end it is kept and the ``reason`` names it, as does
+    ``processes.workdir``. ``keep_workdir`` keeps it always. A given ``workdir`` is never removed.
     """
     from snpid.cli.harness import plant_options_for
 
     port = port or free_port()
     copts = ControllerOptions(**{**copts.to_dict(), "port": port})
     popts = plant_options_for(copts, popts)
+    own_workdir = workdir is None
     workdir = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="snpid-run-"))
     workdir.mkdir(parents=True, exist_ok=True)
     results_path = workdir / "controller.json"
@@ -212,6 +219,12 @@ def run_networked(
             results["applied_delays"] = final_status.get("latency", {})
     except (OSError, ValueError):
         pass
-    results["processes"] = {"controller_exit": ctrl_code, "plant_exit": plant.proc.returncode if plant is not None else None, "port": port, "workdir": str(workdir)}
+    kept: str | None = str(workdir)
+    if own_workdir and not keep_workdir and results.get("status") == "ok":
+        shutil.rmtree(workdir, ignore_errors=True)  # everything in it is in the results now
+        kept = None
+    elif own_workdir and results.get("status") != "ok":
+        results["reason"] = f"{results.get('reason') or results.get('status')} (the processes' files are kept in {workdir})"
+    results["processes"] = {"controller_exit": ctrl_code, "plant_exit": plant.proc.returncode if plant is not None else None, "port": port, "workdir": kept}
     code = {"ok": 0, "interrupted": 130}.get(results.get("status"), 1)
     return results, code
