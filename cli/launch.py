@@ -144,8 +144,8 @@ def run_networked(
     ``stop``: setting it interrupts the run like Ctrl-C (the controller still writes its results).
     ``workdir``: where the children write their files (``controller.json``, ``plant-status.json``).
     Without one, a ``snpid-run-*`` folder in the temp directory is made and removed after a
-    run that ended ``ok``; after any other end it is kept and the ``reason`` names it, as does
-    ``processes.workdir``. ``keep_workdir`` keeps it always. A given ``workdir`` is never removed.
+    run that ended ``ok``; after any other end it is kept and ``processes.workdir`` names it
+    (a failed run's ``reason`` too). ``keep_workdir`` keeps it always. A given ``workdir`` is never removed.
     """
     from snpid.cli.harness import plant_options_for
 
@@ -207,6 +207,9 @@ def run_networked(
         if timed_out:
             reason = f"controller did not finish within {budget:.0f} s"
         results = _failed(copts, reason)
+        if interrupted and not timed_out:  # a signal that came before the controller could take it
+            results["status"] = "interrupted"
+            results["reason"] = f"{signals.Signals(interrupted[0]).name} received before the controller started its run (it exited with code {ctrl_code})"
     if timed_out and results.get("status") == "ok":
         results["status"], results["reason"] = "failed", f"controller did not finish within {budget:.0f} s"
     if interrupted and results.get("status") == "ok":
@@ -223,7 +226,7 @@ def run_networked(
     if own_workdir and not keep_workdir and results.get("status") == "ok":
         shutil.rmtree(workdir, ignore_errors=True)  # everything in it is in the results now
         kept = None
-    elif own_workdir and results.get("status") != "ok":
+    elif own_workdir and results.get("status") == "failed":
         results["reason"] = f"{results.get('reason') or results.get('status')} (the processes' files are kept in {workdir})"
     results["processes"] = {"controller_exit": ctrl_code, "plant_exit": plant.proc.returncode if plant is not None else None, "port": port, "workdir": kept}
     code = {"ok": 0, "interrupted": 130}.get(results.get("status"), 1)
