@@ -50,6 +50,7 @@ from pathlib import Path
 from typing import Any
 
 from snpid.protocol import messages as msg
+from snpid.protocol import zenoh_log
 from snpid.protocol.keys import DEFAULT_ROBOT, Keys, check_robot_id
 from snpid.protocol.robot import PRESETS, Geometry, geometry as geometry_preset
 from snpid.protocol.session import LOOPBACK, SessionConfig, endpoint
@@ -360,6 +361,7 @@ class PlantNode:
             "counters": dict(self.counters),
             "step_rejected": dict(self.step_rejected),
             "query_rejected": dict(self.query_rejected),
+            "security": zenoh_log.status(),  # refused TLS handshakes, access-control denials (issue 18)
         }
         return st
 
@@ -480,7 +482,7 @@ class PlantNode:
                 declared.append(session.declare_queryable(keys.step, self._queue_query(_STEP)))
             token = session.liveliness().declare_token(keys.alive_plant)
             declared.append(token)
-            where = "config " + str(self.options.zenoh_config) if self.options.zenoh_config else endpoint(self.options.port, self.options.host)
+            where = zenoh_log.endpoint_summary(self.options.zenoh_config, [endpoint(self.options.port, self.options.host)])
             log.info("plant %r ready (%s, %s, seed %d) on %s", self.options.robot, self.options.mode, self.options.geometry, self.options.seed, where)
             realtime = self.options.mode == "realtime"
             if realtime:  # the model's clock starts now, not when the session began opening
@@ -754,4 +756,5 @@ def main(argv: list[str] | None = None, prog: str = "python -m snpid.plant_sim")
         print(f"plant_sim: error: {exc}", file=sys.stderr)
         return 2
     logging.basicConfig(level=options.log_level.upper(), stream=sys.stderr, format="%(asctime)s plant[%(process)d] %(levelname)s %(message)s")
+    zenoh_log.install(options.zenoh_config)  # RUST_LOG, and Zenoh's refusals and denials counted (issue 18)
     return run_plant(options)

@@ -36,8 +36,9 @@ from typing import Any, Callable
 import zenoh
 
 from snpid.protocol import messages as msg
+from snpid.protocol import zenoh_log
 from snpid.protocol.keys import Keys
-from snpid.protocol.session import SessionConfig, open_session
+from snpid.protocol.session import SessionConfig, endpoint, open_session
 from snpid.service.lockstep import run_lockstep
 from snpid.service.loop import ControlLoop
 from snpid.service.options import ControllerOptions, build_loop, loop_results
@@ -157,7 +158,7 @@ class ControllerNode:
         return None
 
     def _wait_for_plant(self, deadline: float, need_odometry: bool) -> None:
-        where = f"snpid/{self.options.robot} at tcp/{self.options.host}:{self.options.port}"
+        where = f"snpid/{self.options.robot} at {zenoh_log.dial_report(self.options.zenoh_config, [endpoint(self.options.port, self.options.host)])}"
         while time.monotonic() < deadline:
             if self.stop.is_set():
                 return
@@ -186,6 +187,7 @@ class ControllerNode:
             reason = f"cannot open the Zenoh session: {' '.join(str(exc).split())[:300]}"
             self._event("error", f"run failed: {reason}")
             counters["rejected"] = dict(self.rejected)
+            counters["security"] = zenoh_log.status()  # issue 18
             return loop_results(opts, loop, scenario, latency=None, plant_status=None, timing={"wall_duration": time.monotonic() - wall0}, counters=counters, status="failed", reason=reason)
         try:
             token = session.liveliness().declare_token(self.keys.alive_controller)
@@ -233,6 +235,7 @@ class ControllerNode:
             self._event("error" if status == "failed" else "warning", f"run {status}: {reason}")
         timing["wall_duration"] = time.monotonic() - wall0
         counters["rejected"] = dict(self.rejected)
+        counters["security"] = zenoh_log.status()  # refused dials and why, TLS refusals (issue 18)
         return loop_results(
             opts,
             loop,
@@ -310,7 +313,11 @@ class ControllerNode:
 
 
 def install_signal_handlers(node: ControllerNode) -> None:
-    """SIGINT/SIGTERM stop the run at the next tick; results are still written."""
+    """SIGINT/SIGTERM stop the run at the next tick; results are still written.
+
+    Also wires Zenoh's log (``RUST_LOG``, refusals counted): this is the controller process's start.
+    """
+    zenoh_log.install(node.options.zenoh_config)  # issue 18
 
     def handler(signum: int, _frame: Any) -> None:
         node.stop_reason = f"{signal.Signals(signum).name} received"
