@@ -587,6 +587,11 @@ def view_cmd(path: Path = typer.Argument(..., help="A recording saved by --rrd o
     raise SystemExit(open_viewer(path))
 
 
+from snpid.cli.security import security_app  # noqa: E402 - `snpid security ...` (issue 18)
+
+app.add_typer(security_app, name="security")
+
+
 def main() -> None:
     """Console entry point. Every usage error, typer's own too, is one line on stderr and exit code 2."""
     try:

@@ -11,6 +11,7 @@ router, another host or TLS (see README, "Security").
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -82,3 +83,21 @@ def endpoint(port: int, host: str = LOOPBACK) -> str:
 def open_session(config: SessionConfig) -> zenoh.Session:
     """Open a Zenoh session. Close it (``with`` or ``.close()``): an open session can hang exit."""
     return zenoh.open(config.to_zenoh())
+
+
+def wait_for_subscriber(publisher: zenoh.Publisher, timeout: float, poll: float = 0.01) -> bool:
+    """Whether a subscriber matches ``publisher`` within ``timeout`` s.
+
+    A plant declares its command subscriber before its liveliness token, so once the token is
+    seen the subscriber is known, unless the plant's access control refused to declare it to
+    this session (a certificate allowed to watch, not to command): then every command would
+    be dropped unseen. (Issue 18.)
+    """
+    end = time.monotonic() + timeout
+    while True:
+        status = publisher.matching_status
+        if getattr(status, "matching", status):  # a MatchingStatus in 1.10 (the stub says bool)
+            return True
+        if time.monotonic() >= end:
+            return False
+        time.sleep(poll)

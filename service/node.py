@@ -38,7 +38,7 @@ import zenoh
 from snpid.protocol import messages as msg
 from snpid.protocol import zenoh_log
 from snpid.protocol.keys import Keys
-from snpid.protocol.session import SessionConfig, endpoint, open_session
+from snpid.protocol.session import SessionConfig, endpoint, open_session, wait_for_subscriber
 from snpid.service.lockstep import run_lockstep
 from snpid.service.loop import ControlLoop
 from snpid.service.options import ControllerOptions, build_loop, loop_results
@@ -199,6 +199,8 @@ class ControllerNode:
                     sub = session.declare_subscriber(self.keys.odometry, self._on_odometry)
                     publisher = session.declare_publisher(self.keys.wheel_cmd, congestion_control=zenoh.CongestionControl.DROP, express=True)
                     self._wait_for_plant(deadline, need_odometry=True)
+                    if not self.stop.is_set() and not wait_for_subscriber(publisher, max(1.0, deadline - time.monotonic())):  # issue 18
+                        raise StartupTimeout(f"plant found, but nothing takes our commands: no subscriber of {self.keys.wheel_cmd} is declared to this session (does the plant's access control let this certificate only watch?)")
                     if not self.stop.is_set():
                         self._event("info", f"plant found; running {scenario.name} with {opts.controller} for {scenario.duration:g} s at {1 / scenario.period:g} Hz (real time)")
                         timing = self._run_realtime(loop, scenario.steps, scenario.period, publisher)
