@@ -14,9 +14,11 @@ import json
 import os
 import re
 import shutil
+import ssl
 import stat
 import subprocess
 import sys
+import time
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -377,12 +379,12 @@ def check_certificate(role: str, cert: Path, key: Path | None, ca: Path, names: 
         found.append(Finding(other.returncode != 0, "cannot serve (no serverAuth): this key cannot pose as the plant" if other.returncode != 0 else "ALSO VALID AS A SERVER CERTIFICATE: whoever holds this key can pose as the plant; reissue it with extendedKeyUsage=clientAuth only"))
     else:
         found.append(Finding(other.returncode != 0, "cannot be used as a client certificate (serverAuth only)" if other.returncode != 0 else "also valid as a client certificate: reissue the plant's with extendedKeyUsage=serverAuth only"))
-    subj = _openssl("x509", "-in", str(cert), "-noout", "-subject", "-nameopt", "multiline")
-    cn_match = re.search(r"commonName\s*=\s*(.+)", subj.stdout)
+    info = _openssl("x509", "-in", str(cert), "-noout", "-subject", "-nameopt", "multiline", "-enddate", "-ext", "subjectAltName", "-pubkey")
+    cn_match = re.search(r"commonName\s*=\s*(.+)", info.stdout)
     cn = cn_match.group(1).strip() if cn_match else None
     found.append(Finding(cn in common_names, f"common name {cn!r}" + (" is what the access control expects" if cn in common_names else f" is not one the access control uses ({', '.join(common_names)})")))
-    ext = _openssl("x509", "-in", str(cert), "-noout", "-ext", "subjectAltName")
-    san = " ".join(ext.stdout.split()[4:]) if ext.returncode == 0 and "Alternative Name" in ext.stdout else ""
+    san_match = re.search(r"Subject Alternative Name:\s*\n\s*(.+)", info.stdout)
+    san = san_match.group(1).strip() if san_match else ""
     if server:
         if not names:
             found.append(Finding(False, f"give --name ADDR (the address the controller dials) to check the name; the certificate names: {san or 'nothing'}"))
@@ -393,16 +395,21 @@ def check_certificate(role: str, cert: Path, key: Path | None, ca: Path, names: 
             found.append(Finding(good, f"names {name} (the controller's name check passes)" if good else f"does not name {name}: the controller's verify_name_on_connect will refuse it (it names: {san or 'nothing'})"))
     elif san:
         found.append(Finding(True, f"names {san} (harmless without serverAuth; a client certificate needs no subjectAltName)"))
-    end = _openssl("x509", "-in", str(cert), "-noout", "-enddate", "-checkend", str(warn_days * 86400))
-    date = end.stdout.split("=", 1)[-1].splitlines()[0].strip() if "=" in end.stdout else "?"
-    found.append(Finding(end.returncode == 0, f"expires {date}" + ("" if end.returncode == 0 else f": within {warn_days} days; renew it (processes read certificates at start: restart after)")))
+    end_match = re.search(r"notAfter=(.+)", info.stdout)
+    if end_match is None:
+        found.append(Finding(False, f"cannot read the certificate's validity: {' '.join(info.stderr.split())[:200]}"))
+    else:
+        date = end_match.group(1).strip()
+        left = (ssl.cert_time_to_seconds(date) - time.time()) / 86400
+        found.append(Finding(left >= warn_days, f"expires {date} ({left:.1f} days left)" + ("" if left >= warn_days else f": within {warn_days} days; renew it (processes read certificates at start: restart them after)")))
+    pub_c = re.search(r"-----BEGIN PUBLIC KEY-----.*?-----END PUBLIC KEY-----", info.stdout, re.S)
     if key is not None:
-        pub_c = _openssl("x509", "-in", str(cert), "-noout", "-pubkey")
         pub_k = _openssl("pkey", "-in", str(key), "-pubout", "-passin", "pass:")
         if pub_k.returncode != 0:
             found.append(Finding(False, f"key {key} cannot be read without a passphrase (Zenoh needs an unencrypted PEM key): {' '.join(pub_k.stderr.split())[:200]}"))
         else:
-            found.append(Finding(pub_c.stdout == pub_k.stdout, f"key {key} matches the certificate" if pub_c.stdout == pub_k.stdout else f"key {key} does NOT match the certificate"))
+            same = pub_c is not None and pub_c.group(0) in pub_k.stdout
+            found.append(Finding(same, f"key {key} matches the certificate" if same else f"key {key} does NOT match the certificate"))
         mode = stat.S_IMODE(os.stat(key).st_mode)
         found.append(Finding(not mode & 0o077, f"key {key} is mode {mode:o}" + ("" if not mode & 0o077 else ": readable by others; chmod 600 it")))
     return found
