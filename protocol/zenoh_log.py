@@ -279,6 +279,9 @@ class ZenohLog:
             self._classify_acl(msg, tid)
 
     def _classify_acl(self, msg: str, tid: str) -> None:
+        if msg.startswith("Using cached result: ") and " is authorized to " in msg:  # the common line, one per message allowed
+            self._computing.pop(tid, None)
+            return
         if (m := _ACL_CACHING.match(msg)) is not None:
             self._computing[tid] = m["key"]  # the lines that follow on this thread evaluate, not drop
             return
