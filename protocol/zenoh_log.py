@@ -369,6 +369,12 @@ class ZenohLog:
         sys.stdout.flush()
         old = sys.stdout
         read_fd, write_fd = os.pipe()
+        try:  # Linux: a 1 MiB pipe, so a burst of Zenoh lines never blocks Zenoh's threads on a busy machine
+            import fcntl
+
+            fcntl.fcntl(write_fd, getattr(fcntl, "F_SETPIPE_SZ", 1031), 1 << 20)
+        except (ImportError, OSError):
+            pass
         real = os.dup(1)
         os.dup2(write_fd, 1)
         os.close(write_fd)
