@@ -20,6 +20,7 @@ import hashlib
 import itertools
 import json
 import math
+import os
 import sys
 import threading
 import time
@@ -234,16 +235,91 @@ def _quiet_stderr():
     return subprocess.DEVNULL
 
 
-def load_rows(path: Path) -> list[dict[str, Any]]:
-    """The rows of a ``runs.jsonl``, skipping a torn last line (a sweep killed mid-write)."""
-    rows = []
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
-    return rows
+REJECTED = "runs.rejected.jsonl"
+
+
+@dataclass
+class LoadedRows:
+    """What :func:`load_rows` found in a ``runs.jsonl``: usable rows and the lines it set aside.
+
+    ``rows`` are the finished cells (``status`` ok), one per key, each with the original text of its
+    line (``lines``); ``rejected`` are ``(line number, reason, text)`` of every other line: not JSON,
+    not a row, a failed cell (run again), a second row for a key already done, a torn last line.
+    """
+
+    rows: list[dict[str, Any]]
+    lines: list[str]
+    rejected: list[tuple[int, str, str]]
+    torn: bool = False  # the file did not end with a newline
+
+
+def load_rows(path: Path) -> LoadedRows:
+    """Parse a ``runs.jsonl`` line by line; nothing is dropped without a reason naming its line."""
+    rows: list[dict[str, Any]] = []
+    lines: list[str] = []
+    rejected: list[tuple[int, str, str]] = []
+    if not path.exists():
+        return LoadedRows(rows, lines, rejected)
+    text = path.read_text(encoding="utf-8", errors="replace")
+    seen: dict[str, int] = {}
+    for number, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as exc:
+            rejected.append((number, f"not JSON ({exc.msg})", line))
+            continue
+        if not isinstance(row, dict):
+            rejected.append((number, f"not a row (a JSON {type(row).__name__}, not an object)", line))
+            continue
+        key = row.get("key")
+        if not isinstance(key, str) or not key:
+            rejected.append((number, "a row without a key", line))
+            continue
+        if row.get("status") != "ok":
+            rejected.append((number, f"status {row.get('status')!r}: the cell runs again", line))
+            continue
+        if key in seen:
+            rejected.append((number, f"a second row for key {key} (first on line {seen[key]})", line))
+            continue
+        seen[key] = number
+        rows.append(row)
+        lines.append(line)
+    return LoadedRows(rows, lines, rejected, torn=bool(text) and not text.endswith("\n"))
+
+
+def compact_runs(out: Path, loaded: LoadedRows, warn: Any = None) -> None:
+    """Move the set-aside lines to ``runs.rejected.jsonl`` (appended), then rewrite ``runs.jsonl`` clean.
+
+    The side file is written and flushed before ``runs.jsonl`` is replaced (atomically), so a line is
+    in one of the two files at every instant: nothing is lost, whatever stops the sweep.
+    """
+    if not loaded.rejected and not loaded.torn:
+        return
+    warn = warn or (lambda text: print(text, file=sys.stderr))
+    jsonl, side = out / "runs.jsonl", out / REJECTED
+    if loaded.rejected:
+        stamp = time.strftime("%Y-%m-%dT%H:%M:%S")
+        with side.open("a", encoding="utf-8") as handle:
+            for number, reason, text in loaded.rejected:
+                handle.write(json.dumps({"line": number, "reason": reason, "text": text, "moved": stamp}) + "\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+        shown = [r for r in loaded.rejected if not r[1].startswith("status ")]
+        for number, reason, _text in shown[:10]:
+            warn(f"snpid sweep: {jsonl} line {number}: {reason}; moved to {side}")
+        if len(shown) > 10:
+            warn(f"snpid sweep: ... and {len(shown) - 10} more such lines, all moved to {side}")
+        retried = len(loaded.rejected) - len(shown)
+        if retried:
+            warn(f"snpid sweep: {retried} failed cell(s) run again; their rows are kept in {side}")
+    tmp = jsonl.with_name(jsonl.name + ".tmp")
+    with tmp.open("w", encoding="utf-8") as handle:
+        handle.write("".join(line + "\n" for line in loaded.lines))
+        handle.flush()
+        os.fsync(handle.fileno())
+    tmp.replace(jsonl)
 
 
 class Progress:
@@ -280,13 +356,9 @@ def run_sweep(spec: SweepSpec, out: Path, stop: threading.Event | None = None, p
     (out / "sweep.json").write_text(json.dumps(asdict(spec), indent=2) + "\n")
     jsonl = out / "runs.jsonl"
     loaded = load_rows(jsonl)
-    rows = [r for r in loaded if r.get("status") == "ok"]
-    if len(rows) != len(loaded) or (jsonl.exists() and not jsonl.read_text().endswith("\n") and loaded):
-        # compact: drop failed rows (they run again) and a torn last line, so the file stays one row per run
-        tmp = jsonl.with_suffix(".jsonl.tmp")
-        tmp.write_text("".join(json.dumps(r, allow_nan=False, default=_json_default) + "\n" for r in rows))
-        tmp.replace(jsonl)
-    done = {r["key"] for r in rows if r.get("status") == "ok"}  # failed cells are retried on resume
+    compact_runs(out, loaded)  # bad lines and failed rows to runs.rejected.jsonl, a clean runs.jsonl
+    rows = list(loaded.rows)
+    done = {r["key"] for r in rows}  # failed cells are retried on resume
     todo = [c for c in spec.cells() if c.key not in done]
     bar = Progress(len(spec.cells()), len(spec.cells()) - len(todo)) if progress else None
     stop = stop or threading.Event()
