@@ -391,6 +391,11 @@ class EkfSnpid(AxisController):
 
     # ------------------------------------------------------------ helpers
     @property
+    def a_eff(self) -> float:
+        """The amplitude the ``hard`` back-calculation saturates at: ``min(alpha, limit)`` (read-only)."""
+        return self._a_eff
+
+    @property
     def weights(self) -> tuple[float, float, float]:
         """Current (KP, KI, KD)."""
         return (self._w1, self._w2, self._w3)

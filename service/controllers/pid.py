@@ -172,6 +172,11 @@ class PidAw(Pid):
         self._kb = self.period / self.tt
         super().__init__(kp=kp, ki=ki, kd=kd, limit=limit)
 
+    @property
+    def correction_gain(self) -> float:
+        """The per-step back-calculation gain ``period / tt`` (read-only)."""
+        return self._kb
+
     def update(self, error: float) -> float:
         u, us = self._law(error)
         if us != u and self.ki != 0.0:
