@@ -23,6 +23,7 @@ cell cannot run here (the sweep runs those on the scalar engine).
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -36,9 +37,8 @@ from snpid.plant_sim.batch import unsupported as plant_unsupported
 from snpid.plant_sim.node import PlantOptions
 from snpid.protocol.robot import MecanumKinematics, geometry as geometry_preset
 from snpid.service.batch import BATCH_CONTROLLERS, BatchLoop, loop_schedule, make_batch_controller
-from snpid.service.controllers import AXES, make_controllers
+from snpid.service.controllers import AXES, EKF_VARIANTS, make_controllers
 from snpid.service.options import ControllerOptions
-from snpid.service.results import _clean
 from snpid.service.scenarios import Scenario, get_scenario
 
 CellSpec = tuple[ControllerOptions, PlantOptions]
@@ -53,14 +53,14 @@ def unsupported(copts: ControllerOptions, popts: PlantOptions | None = None) -> 
     return plant_unsupported(motor_lag=popts.motor_lag, quantize_rpm=popts.quantize_rpm, encoder_ticks=popts.encoder_ticks, odom_period=popts.odom_period, period=scn.period)
 
 
-def batch_key(copts: ControllerOptions, popts: PlantOptions | None = None) -> tuple:
-    """Cells with equal keys can run in one batch."""
+def batch_key(copts: ControllerOptions, popts: PlantOptions | None = None, params: Mapping[str, Any] | None = None) -> tuple:
+    """Cells with equal keys can run in one batch (``params``: ``copts.controller_params()`` if known)."""
     popts = plant_options_for(copts, popts)
     scn = copts.resolved_scenario()
-    params = copts.controller_params()
+    params = copts.controller_params() if params is None else params
     backcalc = None
-    if copts.controller == "ekf-snpid":
-        backcalc = make_controllers("ekf-snpid", params, seed=0)[0].backcalc
+    if copts.controller == "ekf-snpid":  # the batch law branches on it: one per batch
+        backcalc = params.get("backcalc") or EKF_VARIANTS[params.get("variant", "paper")]["backcalc"]
     return (copts.scenario, scn.duration, scn.period, scn.geometry, copts.controller, backcalc, copts.predictor, popts.geometry, popts.wheel_limit, popts.watchdog, tuple(popts.initial_pose))
 
 
@@ -84,23 +84,24 @@ def run_batch_cells(cells: Sequence[CellSpec], *, record: bool = False, true_pos
     """Run every cell (``(ControllerOptions, PlantOptions)``, all with one :func:`batch_key`) at once."""
     if not cells:
         raise ValueError("run_batch_cells: no cells")
-    copts = [c.validate() for c, _ in cells]
+    t0 = time.perf_counter()
+    copts = [c for c, _ in cells]
     popts = [plant_options_for(c, p) for c, p in cells]
-    keys = {batch_key(c, p) for c, p in zip(copts, popts)}
+    built = _controllers(copts)  # validates each distinct parameter set once
+    keys = {batch_key(c, p, built[i][1]) for i, (c, p) in enumerate(zip(copts, popts))}
     if len(keys) != 1:
         raise ValueError(f"run_batch_cells: the cells need {len(keys)} batches (batch_key differs), not one")
     for c, p in zip(copts, popts):
         why = unsupported(c, p)
         if why:
             raise NotImplementedError(f"batch engine: {why}")
-    t0 = time.perf_counter()
     scn = copts[0].resolved_scenario()
     steps, period = scn.steps, scn.period
     name = copts[0].controller
     predictor = copts[0].predictor
     n = len(cells)
     # the controllers, as build_loop makes them: read back into the batch law
-    ctrl = make_batch_controller(name, [make_controllers(name, c.controller_params(), seed=c.seed) for c in copts])
+    ctrl = make_batch_controller(name, [b[0] for b in built])
     kin = MecanumKinematics(geometry_preset(scn.geometry))
     p0 = popts[0]
     schedules = plant_schedule([p.cmd_latency for p in popts], [p.odom_latency for p in popts], [p.seed for p in popts], steps, period, p0.watchdog)
@@ -125,16 +126,17 @@ def run_batch_cells(cells: Sequence[CellSpec], *, record: bool = False, true_pos
         if true is not None:
             true[k + 1] = plant.true
     results = []
+    parts = loop.results(plant.sample_pose)
     for i, (c, p) in enumerate(zip(copts, popts)):
-        part = loop.results(i, plant.sample_pose)
+        part = parts[i]
         s = schedules[i]
         applied = {
             "cmd": {"sent": steps, "lost": s.cmd_lost, "delivered": int(s.cmd_delays.size), "delay": fast_delay_summary(s.cmd_delays)},
             "odom": {"sent": steps + 1, "lost": s.odom_lost, "delivered": int(s.odom_delays.size), "delay": fast_delay_summary(s.odom_delays)},
         }
-        results.append(_clean({
+        results.append(_plain({
             "status": "ok", "reason": None, "mode": "batch",
-            "controller": {"name": c.controller, "seed": c.seed, "params": c.controller_params()},
+            "controller": {"name": c.controller, "seed": c.seed, "params": built[i][1]},
             "metrics": part["metrics"], "timing": part["timing"], "applied_delays": applied,
             "counters": {"controller": part["counters"], "plant": {"timeouts": s.timeouts, "dropped": s.cmd_lost, "odom_dropped": s.odom_lost}},
         }))
@@ -144,6 +146,41 @@ def run_batch_cells(cells: Sequence[CellSpec], *, record: bool = False, true_pos
         run.errors, run.poses, run.commands, run.wheels = loop.errors, loop.poses, loop.tick_u, wheels_sent
     run.true_poses = true
     return run
+
+
+def _controllers(copts: Sequence[ControllerOptions]) -> list[tuple[tuple, dict[str, Any]]]:
+    """Each cell's scalar (x, y, theta) controllers and resolved parameters, as ``build_loop`` makes them.
+
+    Built once per distinct (parameters, seed): cells that differ only in their network share them
+    (the batch law copies what it needs; the scalar objects are never stepped).
+    """
+    by_params: dict[str, tuple[dict[str, Any], ControllerOptions]] = {}
+    cache: dict[tuple[str, int], tuple] = {}
+    out = []
+    for c in copts:
+        pkey = json.dumps([c.scenario, c.controller, c.duration, c.period, c.geometry, c.params], sort_keys=True, default=repr)
+        if pkey not in by_params:
+            c.validate()
+            by_params[pkey] = (c.controller_params(), c)
+        params = by_params[pkey][0]
+        key = (pkey, int(c.seed))
+        if key not in cache:
+            cache[key] = make_controllers(c.controller, params, seed=c.seed)
+        out.append((cache[key], params))
+    return out
+
+
+def _plain(obj: Any) -> Any:
+    """JSON-safe plain types (NaN and inf as None), for the few types a batch result holds."""
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return _plain(obj.item())
+    return obj
 
 
 def fast_delay_summary(delays: np.ndarray) -> dict[str, float | int | None]:

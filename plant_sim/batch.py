@@ -45,7 +45,7 @@ from typing import Sequence
 import numpy as np
 
 from snpid.protocol.arrays import elementary as el
-from snpid.protocol.arrays import integrate_twist, twist_from_wheels
+from snpid.protocol.arrays import integrate_twist, take_cells, twist_from_wheels
 from snpid.protocol.robot import Geometry, MecanumKinematics
 
 from .latency import JITTER_DISTS, LatencyModel
@@ -56,10 +56,13 @@ NO_ACTION, STOP = -1, -2  # instant actions besides "apply command seq >= 0"
 
 
 # ----------------------------------------------------------------------------- random streams
+_MT = np.random.RandomState(0)  # a numpy Mersenne Twister, its state set per stream
+
+
 def python_random_stream(seed: int | str, n: int) -> np.ndarray:
     """``n`` doubles equal to ``n`` successive ``random.Random(seed).random()`` calls."""
     state = random.Random(seed).getstate()[1]
-    rs = np.random.RandomState()
+    rs = _MT if n else np.random.RandomState(0)
     rs.set_state(("MT19937", np.array(state[:624], dtype=np.uint32), int(state[624])))
     return rs.random_sample(n)
 
@@ -121,15 +124,20 @@ def draw_queues(models: Sequence[LatencyModel], seeds: Sequence[int], m: int) ->
     delay = np.repeat(p.delay[:, None], m, axis=1)
     delay2 = np.full((n, m), math.nan)
     # cells whose every message costs the same draws (no loss, no bursts, no duplicates): in bulk
-    for i in np.flatnonzero(p.simple & (p.jitter > 0.0)):
-        if p.normal[i]:
-            z = gauss_pairs(python_random_stream(seeds[i], 2 * ((m + 1) // 2)))[:m]
-            d = p.delay[i] + (0.0 + z * p.jitter[i])
-        else:
-            r = python_random_stream(seeds[i], m)
-            sub = _Params([models[i]])
-            d = sub.delay_from(r)
-        delay[i] = np.where(d > 0.0, d, 0.0)
+    normal = np.flatnonzero(p.simple & p.normal)
+    if normal.size:
+        u = np.stack([python_random_stream(seeds[i], 2 * ((m + 1) // 2)) for i in normal])
+        d = p.delay[normal, None] + (0.0 + gauss_pairs(u)[:, :m] * p.jitter[normal, None])
+        delay[normal] = np.where(d > 0.0, d, 0.0)
+    one = np.flatnonzero(p.simple & (p.uniform | p.pareto))
+    if one.size:
+        r = np.stack([python_random_stream(seeds[i], m) for i in one])
+        j, d0 = p.jitter[one, None], p.delay[one, None]
+        uni = d0 + ((-j) + (j - (-j)) * r)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            par = d0 + j * (el.pow(1.0 - r, p.neg_inv_shape[one, None]) - 1.0)
+        d = np.where(p.pareto[one, None], par, uni)
+        delay[one] = np.where(d > 0.0, d, 0.0)
     rest = np.flatnonzero(~p.simple)
     if rest.size:
         sub_models = [models[i] for i in rest]
@@ -215,20 +223,26 @@ class Deliveries:
     lost: int
 
 
-def deliveries(draws: QueueDraws, i: int, pushed: np.ndarray, reorder: bool) -> Deliveries:
-    """Cell ``i``'s entries in ``DeliveryQueue.pop_due`` order (by delivery time, then push order)."""
-    m = pushed.size
-    raw = np.empty(2 * m)
-    raw[0::2] = pushed + draws.delay[i]
-    raw[1::2] = pushed + draws.delay2[i]
+def deliveries(draws: QueueDraws, pushed: np.ndarray, reorder: np.ndarray) -> list[Deliveries]:
+    """Every cell's entries in ``DeliveryQueue.pop_due`` order (by delivery time, then push order).
+
+    ``pushed``: (N, m) push times; ``reorder``: (N,) bool. FIFO delivery is the running maximum of
+    the raw times over the entries in push order (a copy right after its original).
+    """
+    n, m = pushed.shape
+    raw = np.empty((n, 2 * m))
+    raw[:, 0::2] = pushed + draws.delay
+    raw[:, 1::2] = pushed + draws.delay2
     present = ~np.isnan(raw)
-    idx = np.repeat(np.arange(m), 2)[present]
-    t_push = np.repeat(pushed, 2)[present]
-    when = raw[present]
-    if not reorder and when.size:
-        when = np.maximum.accumulate(when)  # FIFO: never before an earlier push
-    order = np.argsort(when, kind="stable")
-    return Deliveries(when[order], idx[order], t_push[order], int(draws.lost[i].sum()))
+    fifo = np.maximum.accumulate(np.where(present, raw, -math.inf), axis=1)
+    when = np.where(present, np.where(reorder[:, None], raw, fifo), math.inf)
+    order = np.argsort(when, axis=1, kind="stable")
+    when = np.take_along_axis(when, order, axis=1)
+    index = order // 2
+    t_push = np.take_along_axis(np.repeat(pushed, 2, axis=1), order, axis=1)
+    counts = present.sum(axis=1)
+    lost = draws.lost.sum(axis=1)
+    return [Deliveries(when[i, :c], index[i, :c], t_push[i, :c], int(lost[i])) for i, c in enumerate(counts)]
 
 
 # ----------------------------------------------------------------------------- the schedule
@@ -263,10 +277,6 @@ class CellSchedule:
     timeouts: int
 
 
-def _deliveries_from(models: Sequence[LatencyModel], seeds: Sequence[int], pushed: np.ndarray) -> tuple[QueueDraws, list[bool]]:
-    return draw_queues(models, seeds, pushed.shape[-1]), [m.reorder for m in models]
-
-
 def plant_schedule(
     cmd_models: Sequence[LatencyModel],
     odom_models: Sequence[LatencyModel],
@@ -286,18 +296,17 @@ def plant_schedule(
     t_end = steps * period
     cmd_draws = draw_queues(cmd_models, [d[0] for d in derived], steps)
     wd = None if (watchdog is None or watchdog == 0.0 or math.isinf(watchdog)) else float(watchdog)
-    pre = []
-    for i in range(n):
-        dl = deliveries(cmd_draws, i, t_cmd, cmd_models[i].reorder)
-        pre.append(_cell_commands(dl, t_end, wd, steps, period))
+    reorder_cmd = np.array([m.reorder for m in cmd_models], dtype=bool)
+    pre = [_cell_commands(dl, t_end, wd, steps, period) for dl in deliveries(cmd_draws, np.broadcast_to(t_cmd, (n, steps)), reorder_cmd)]
     # the odometry queue: samples pushed when taken
     sampled = np.stack([p["sampled"] for p in pre]) if n else np.zeros((0, steps + 1))
     odom_draws = draw_queues(odom_models, [d[1] for d in derived], steps + 1)
     out = []
     tick_times = np.arange(steps + 2) * period
+    odom = deliveries(odom_draws, sampled, np.array([m.reorder for m in odom_models], dtype=bool))
     for i in range(n):
         c = pre[i]
-        od = deliveries(odom_draws, i, sampled[i], odom_models[i].reorder)
+        od = odom[i]
         tick = np.searchsorted(tick_times, od.when, side="left")  # first k with when <= k * period
         popped = tick <= steps
         out.append(
@@ -342,13 +351,10 @@ def _cell_commands(dl: Deliveries, t_end: float, watchdog: float | None, steps: 
             ok = (ts > inst) & (ts <= inst + SAMPLE_SNAP) & (cand >= 1) & (cand <= steps) & (early < 0)
             early = np.where(ok, cand, early)
         hit = np.flatnonzero(early >= 0)
-        first = {}
-        for h in hit:  # the first such instant takes the sample
-            first.setdefault(int(early[h]), h)
+        js, first = np.unique(early[hit], return_index=True)  # the first such instant takes the sample
         early = np.full(inst.size, -1, dtype=np.int64)
-        for jj, h in first.items():
-            early[h] = jj
-            sampled[jj] = inst[h]
+        early[hit[first]] = js
+        sampled[js] = inst[hit[first]]
     else:
         early = np.zeros(0, dtype=np.int64)
     # what a sample reports: the state just before its instant's events
@@ -420,6 +426,9 @@ class BatchPlant:
             self.ptr[:, i] = np.searchsorted(s.instants, ticks, side="left")
         self.rounds = (self.ptr[1:] - self.ptr[:-1]).max(axis=1) if n else np.zeros(steps, dtype=np.int64)
         self.rows = np.arange(n)
+        self.row_base = self.rows * (width + 1)
+        self.inst_flat, self.act_flat, self.early_flat = self.inst.ravel(), self.act.ravel(), self.early.ravel()
+        self.any_early = bool((self.early >= 0).any())
         x0, y0, th0 = (float(v) for v in initial_pose)
         self.ox, self.oy, self.oth = np.full(n, x0), np.full(n, y0), np.full(n, th0)
         self.sincos = (el.sin(self.oth), el.cos(self.oth))
@@ -498,7 +507,7 @@ class BatchPlant:
         """Apply the instants' actions: a command's wheels (clamped), STOP, or nothing."""
         apply = action >= 0
         if apply.any():
-            w = wheels[np.maximum(action, 0), :, self.rows].T  # (4, N): each cell's own command
+            w = take_cells(wheels, np.maximum(action, 0))  # (4, N): each cell's own command
             lim = self.limit
             if lim < math.inf:
                 w = np.where(w > lim, lim, np.where(w < -lim, -lim, w))
@@ -517,20 +526,22 @@ class BatchPlant:
         until = (k + 1) * self.period
         lo, hi = self.ptr[k], self.ptr[k + 1]
         taken = None
+        width = self.inst.shape[1]
         for r in range(int(self.rounds[k])):
             idx = lo + r
             valid = idx < hi
-            col = np.where(valid, idx, self.inst.shape[1] - 1)
-            tau = np.where(valid, self.inst[self.rows, col], self.t)
+            flat = self.row_base + np.where(valid, idx, width - 1)  # the last column is padding
+            tau = np.where(valid, self.inst_flat.take(flat), self.t)
             dt = tau - self.t
             if dt.any():
                 self._move(dt)
             self.t = tau
-            early = np.where(valid, self.early[self.rows, col], -1)
-            if (early >= 0).any():
-                self._sample(early, early >= 0)
-                taken = (early == k + 1) if taken is None else taken | (early == k + 1)
-            self._act(np.where(valid, self.act[self.rows, col], NO_ACTION), wheels)
+            if self.any_early:
+                early = self.early_flat.take(flat)
+                if (early >= 0).any():
+                    self._sample(early, early >= 0)
+                    taken = (early == k + 1) if taken is None else taken | (early == k + 1)
+            self._act(self.act_flat.take(flat), wheels)
         self._move(until - self.t)
         self.t = np.full(self.n, until)
         self._sample(k + 1, np.ones(self.n, dtype=bool) if taken is None else ~taken)

@@ -116,9 +116,18 @@ def integrate_twist(
     return x1, y1, theta1, (s1, c1)
 
 
+def take_cells(a: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``a[index[i], :, i]`` for every cell i of a (T, K, N) array, as (K, N) (flat takes: much faster
+    than numpy's advanced indexing with a slice between the two index arrays)."""
+    _t, k, n = a.shape
+    base = index * (k * n) + np.arange(n)
+    flat = a.reshape(-1)
+    return np.stack([flat.take(base + q * n) for q in range(k)])
+
+
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
     """``snpid.protocol.robot.wrap_angle`` for arrays: to [-pi, pi), the same remainder as Python's ``%``."""
     return np.remainder(angle + math.pi, 2.0 * math.pi) - math.pi
 
 
-__all__ = ["LIBM", "elementary", "integrate_twist", "twist_from_wheels", "use_libm", "wheels_from_world", "wrap_angle"]
+__all__ = ["LIBM", "elementary", "integrate_twist", "take_cells", "twist_from_wheels", "use_libm", "wheels_from_world", "wrap_angle"]

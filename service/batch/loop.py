@@ -30,10 +30,10 @@ from typing import Any, Sequence
 import numpy as np
 
 from snpid.protocol.arrays import elementary as el
-from snpid.protocol.arrays import integrate_twist, twist_from_wheels, wheels_from_world, wrap_angle
+from snpid.protocol.arrays import integrate_twist, take_cells, twist_from_wheels, wheels_from_world, wrap_angle
 from snpid.protocol.robot import MecanumKinematics
 from snpid.service.batch.controllers import BatchController
-from snpid.service.metrics import distribution, tracking_metrics
+from snpid.service.metrics import AXIS_NAMES, distribution
 from snpid.service.scenarios import Trajectory
 
 HISTORY = 256  # commands the scalar loop keeps for the predictor (its deque's maxlen)
@@ -175,7 +175,7 @@ class BatchLoop:
         """Tick ``k`` for every cell; return the (4, N) wheel commands sent (``ControlLoop.tick``)."""
         j = self.current[k]
         active = ~self.stale[k]
-        pose = sample_pose[np.maximum(j, 0), :, self.rows].T  # (3, N): the sample each cell uses
+        pose = take_cells(sample_pose, np.maximum(j, 0))  # (3, N): the sample each cell uses
         if self.predictor:
             pose = self._predict(k, pose, sample_wheels, wheels_sent, active)
         ref = self.refs[k]
@@ -214,7 +214,7 @@ class BatchLoop:
         t = t0.copy()
         x, y, th = pose[0], pose[1], pose[2]
         cur = np.maximum(self.current[k], 0)
-        act = sample_wheels[cur, :, self.rows].T  # the wheels acting when the sample was taken
+        act = take_cells(sample_wheels, cur)  # the wheels acting when the sample was taken
         lo = np.maximum(np.maximum(self.cur_ack[k] + 1, k - HISTORY), 0)
         count = np.where(active, k - lo, 0)
         done = ~active
@@ -231,32 +231,90 @@ class BatchLoop:
                 t = np.where(go, end, t)
             done = done | (start >= horizon)
             if inflight.any():
-                nxt = wheels_sent[seq, :, self.rows].T
+                nxt = take_cells(wheels_sent, seq)
                 act = np.where(done | ~inflight, act, nxt)
         return np.stack((x, y, th))
 
     # ------------------------------------------------------------------ results
-    def results(self, i: int, sample_pose: np.ndarray) -> dict[str, Any]:
-        """Cell ``i``'s ``metrics``, ``timing`` and controller ``counters``, as ``loop_results`` builds them."""
-        s = self.schedules[i]
-        acc = s.accepted
-        t = self.sampled[i, acc] - 0.0
-        poses = np.ascontiguousarray(sample_pose[acc, :, i])
-        regular = t == acc * self.period
-        refs = self.refs[acc]
-        for q in np.flatnonzero(~regular):  # a sample the plant's 1 ns snap took early
-            refs[q] = self.trajectory(t[q])
-        errors = refs - poses
-        if errors.size:
-            errors[:, 2] = (errors[:, 2] + math.pi) % (2 * math.pi) - math.pi
-        u = np.ascontiguousarray(self.tick_u[:, :, i])
-        sat = np.ascontiguousarray(self.tick_sat[:, :, i])
-        metrics = tracking_metrics(errors, refs, poses, u, sat, self.period)
-        metrics["samples"] = int(t.size)  # type: ignore[assignment]
-        stale_ticks = int(s.stale.sum())
-        counters = {"ticks": self.steps, "stale_ticks": stale_ticks, "odom_received": s.received, "odom_reordered": s.reordered, "nonfinite_commands": int(self.nonfinite[i])}
-        timing = {"odom_age": distribution(s.ages.tolist()), "command_latency": distribution(s.latencies.tolist())}
-        return {"metrics": metrics, "timing": timing, "counters": counters}
+    def results(self, sample_pose: np.ndarray) -> list[dict[str, Any]]:
+        """Every cell's ``metrics``, ``timing`` and controller ``counters``, as ``loop_results`` builds them.
+
+        The same reductions as ``tracking_metrics`` and ``distribution``, over the rows of cells with
+        equally many samples (numpy's pairwise sums along a contiguous row are those of the 1-D
+        array: the same bits, ``tests/test_batch.py``).
+        """
+        n = self.n
+        out: list[dict[str, Any]] = [{} for _ in range(n)]
+        effort = np.sum(np.abs(np.ascontiguousarray(self.tick_u.transpose(2, 1, 0))), axis=2) * self.period  # (N, 3)
+        sat_time = np.mean(np.ascontiguousarray(self.tick_sat.transpose(2, 1, 0)), axis=2)
+        counts = np.array([s.accepted.size for s in self.schedules])
+        for size in np.unique(counts):
+            cells = np.flatnonzero(counts == size)
+            acc = np.stack([self.schedules[i].accepted for i in cells])  # (G, size)
+            t = self.sampled[cells[:, None], acc] - 0.0
+            poses = sample_pose[acc, :, cells[:, None]]  # (G, size, 3)
+            refs = self.refs[acc]
+            for g, q in zip(*np.nonzero(t != acc * self.period)):  # samples the 1 ns snap took early
+                refs[g, q] = self.trajectory(t[g, q])
+            errors = refs - poses
+            if size:
+                errors[:, :, 2] = (errors[:, :, 2] + math.pi) % (2 * math.pi) - math.pi
+            per = _metrics_rows(errors, refs, poses, int(size))
+            for g, i in enumerate(cells):
+                m = {name: {axis: float(v[g, a]) for a, axis in enumerate(AXIS_NAMES)} for name, v in per.items()}
+                m["effort"] = {axis: float(effort[i, a]) for a, axis in enumerate(AXIS_NAMES)}
+                m["saturation_time"] = {axis: float(sat_time[i, a]) for a, axis in enumerate(AXIS_NAMES)}
+                m["samples"] = int(size)  # type: ignore[assignment]
+                out[i]["metrics"] = m
+        ages = _distributions([s.ages for s in self.schedules])
+        lats = _distributions([s.latencies for s in self.schedules])
+        for i, s in enumerate(self.schedules):
+            out[i]["timing"] = {"odom_age": ages[i], "command_latency": lats[i]}
+            out[i]["counters"] = {"ticks": self.steps, "stale_ticks": int(s.stale.sum()), "odom_received": s.received, "odom_reordered": s.reordered, "nonfinite_commands": int(self.nonfinite[i])}
+        return out
+
+
+def _metrics_rows(errors: np.ndarray, refs: np.ndarray, poses: np.ndarray, size: int) -> dict[str, np.ndarray]:
+    """``tracking_metrics`` (without effort and saturation) for G cells of ``size`` samples: (G, 3) each."""
+    g = errors.shape[0]
+    names = ("rms", "mad", "mad_about_mean", "max_abs", "final_abs", "overshoot")
+    if size == 0:
+        return {name: np.full((g, 3), math.nan) for name in names}
+    out = {name: np.empty((g, 3)) for name in names}
+    tail = max(1, size // 4)
+    for a in range(3):
+        e = np.ascontiguousarray(errors[:, :, a])
+        ae = np.abs(e)
+        out["rms"][:, a] = np.sqrt(np.mean(e * e, axis=1))
+        out["mad"][:, a] = np.mean(ae, axis=1)
+        out["mad_about_mean"][:, a] = np.mean(np.abs(e - e.mean(axis=1, keepdims=True)), axis=1)
+        out["max_abs"][:, a] = np.max(ae, axis=1)
+        out["final_abs"][:, a] = np.mean(np.ascontiguousarray(ae[:, -tail:]), axis=1)
+        r = np.ascontiguousarray(refs[:, :, a])
+        y = np.ascontiguousarray(poses[:, :, a])
+        sgn = np.sign(r[:, 0] - y[:, 0])
+        top = np.max(sgn[:, None] * (y - r), axis=1)
+        out["overshoot"][:, a] = np.where(sgn == 0, 0.0, np.where(top > 0.0, top, 0.0))
+    return out
+
+
+def _distributions(samples: Sequence[np.ndarray]) -> list[dict[str, float]]:
+    """``snpid.service.metrics.distribution`` of each array, rows of equal length at once."""
+    out: list[dict[str, float]] = [{} for _ in samples]
+    sizes = np.array([a.size for a in samples])
+    for size in np.unique(sizes):
+        idx = np.flatnonzero(sizes == size)
+        if size == 0:
+            for i in idx:
+                out[i] = distribution([])
+            continue
+        a = np.stack([samples[i] for i in idx])
+        mean = a.mean(axis=1)
+        p = np.percentile(a, [50, 90, 99], axis=1)
+        mx = a.max(axis=1)
+        for g, i in enumerate(idx):
+            out[i] = {"n": int(size), "mean": float(mean[g]), "p50": float(p[0, g]), "p90": float(p[1, g]), "p99": float(p[2, g]), "max": float(mx[g])}
+    return out
 
 
 __all__ = ["BatchLoop", "LoopSchedule", "loop_schedule"]
