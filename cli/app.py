@@ -461,9 +461,19 @@ def sweep_cmd(
     seeds: Optional[int] = typer.Option(None, "--seeds", help="Seeds per cell (0..N-1). Default: 3."),
     duration: Optional[str] = typer.Option(None, "--duration", help="Run length (bare number = seconds). Default: each scenario's."),
     jitter_dist: Optional[JitterDist] = typer.Option(None, "--jitter-dist", help="uniform, normal or pareto. Default: uniform."),
-    engine: Optional[str] = typer.Option(None, "--engine", help="lockstep (processes over Zenoh, simulated time; default), realtime (processes, wall clock), inprocess (fast first look, cross-checked)."),
-    workers: Optional[int] = typer.Option(None, "--workers", help="Cells run in parallel (separate ports). Default: 2 (the cores here)."),
-    crosscheck: Optional[int] = typer.Option(None, "--crosscheck", help="With --engine inprocess: cells re-run over Zenoh; a mismatch is an error. Default: 2."),
+    engine: Optional[str] = typer.Option(None, "--engine", help="lockstep (processes over Zenoh, simulated time; default), realtime (processes, wall clock), inprocess (one process per cell, cross-checked), batch (many cells as arrays, equal to inprocess; cells it cannot vectorise run inprocess, said in the rows; cross-checked)."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Tasks run in parallel on this machine (separate ports). Default: 2 (the cores here)."),
+    crosscheck: Optional[int] = typer.Option(None, "--crosscheck", help="With --engine inprocess or batch: cells re-run over Zenoh in lockstep; a mismatch is an error. Default: 2."),
+    grid: Optional[list[str]] = typer.Option(None, "--grid", help="Cross a controller parameter with the rest: KEY=V1,V2,... (values as --param takes them: JSON or text; KEY[x,y]=... sets only those axes, the others keep their value). Repeatable, e.g. --grid 'kp[x,y]=0.1,0.2,0.3' --grid 'ki[x,y]=0.1,0.2'. Applies to the controllers that have KEY."),
+    cluster: Optional[str] = typer.Option(None, "--cluster", help="Run the cells on a Dask distributed scheduler, tcp://HOST:PORT (needs pip install 'snpid[dask]'); networked cells run on each worker's loopback. Default: the local pool."),
+    batch_size: Optional[int] = typer.Option(None, "--batch-size", help="With --engine batch: cells per batch (one task). Default: 1024."),
+    direction: Optional[str] = typer.Option(None, "--direction", help="Where the impairment acts, as a grid axis: both, cmd, odom (comma-separated). Default: both."),
+    burst_enter: Optional[float] = typer.Option(None, "--burst-enter", help="Gilbert-Elliott loss in every cell: probability good -> bad per message. Default: 0 (off)."),
+    burst_exit: Optional[float] = typer.Option(None, "--burst-exit", help="Gilbert-Elliott: probability bad -> good per message. Default: 0.5."),
+    burst_loss: Optional[float] = typer.Option(None, "--burst-loss", help="Gilbert-Elliott: loss probability in the bad state. Default: 1."),
+    reorder: Optional[bool] = typer.Option(None, "--reorder/--fifo", help="Each message keeps its own delay (jitter reorders) instead of FIFO delivery. Default: FIFO."),
+    duplicate: Optional[float] = typer.Option(None, "--duplicate", help="Probability that a delivered message is delivered twice, in every cell. Default: 0."),
+    pareto_shape: Optional[float] = typer.Option(None, "--pareto-shape", help="Tail index of --jitter-dist pareto. Default: 3."),
     threshold: Optional[float] = typer.Option(None, "--threshold", help="Position RMS (m) that defines the latency margin. Default: 0.05."),
     motor_lag: Optional[str] = typer.Option(None, "--motor-lag", help="Plant realism in every cell: wheel motor time constant (bare number = ms). Default: 0."),
     odom_noise: Optional[float] = typer.Option(None, "--odom-noise", help="Plant realism in every cell: odometry noise sigma (m, rad). Default: 0."),
@@ -474,9 +484,12 @@ def sweep_cmd(
     """Run a latency-injection grid: scenarios x controllers x latency x jitter x loss x seeds.
 
     Each cell is a real plant and controller pair over Zenoh (lockstep by default), several in
-    parallel on separate ports. Writes one tidy row per run (runs.jsonl, runs.csv), a summary per
-    controller (median and IQR over seeds), the latency margin at which each controller's position
-    RMS passes --threshold, and PNG figures. An interrupted sweep resumes where it stopped.
+    parallel on separate ports; --engine batch runs thousands of cells as arrays with the same
+    results. --grid crosses controller parameters with the rest; --cluster sends the cells to a
+    Dask scheduler. Writes one tidy row per run (runs.jsonl, runs.csv), a summary per controller
+    (median and IQR over seeds), the latency margin at which each controller's position RMS passes
+    --threshold, and PNG figures. Progress (count, rate, time left) goes to stderr. An interrupted
+    sweep resumes where it stopped; a bad line in runs.jsonl is moved to runs.rejected.jsonl.
     """
     import threading
     from dataclasses import asdict, replace
@@ -506,23 +519,44 @@ def sweep_cmd(
             "threshold": threshold,
             "motor_lag": seconds(motor_lag, "--motor-lag", bare_unit="ms"),
             "odom_noise": odom_noise,
+            "grid": list(grid) if grid else None,
+            "batch_size": batch_size,
+            "direction": [x.strip() for x in direction.split(",") if x.strip()] if direction else None,
+            "burst_enter": burst_enter,
+            "burst_exit": burst_exit,
+            "burst_loss": burst_loss,
+            "reorder": reorder,
+            "duplicate": duplicate,
+            "pareto_shape": pareto_shape,
         }
         spec = replace(spec, **{k: v for k, v in overrides.items() if v is not None}).validate()
     except (CliError, sw.SweepError, ValueError, TypeError) as exc:
         fail(str(exc))
     total = len(spec.cells())
-    sys.stderr.write(f"snpid sweep: {total} runs ({spec.engine}, {spec.workers} in parallel) into {out}\n")
+    client = None
+    if cluster:
+        try:
+            client = sw.connect_cluster(cluster)
+        except sw.ClusterError as exc:
+            fail(str(exc))
+    where = f"on the Dask cluster {cluster}" if client is not None else f"{spec.workers} in parallel"
+    sys.stderr.write(f"snpid sweep: {total} runs ({spec.engine}, {where}) into {out}\n")
     stop = threading.Event()
+    wall0 = time.monotonic()
     try:
-        rows = sw.run_sweep(spec, out, stop=stop)
+        rows = sw.run_sweep(spec, out, stop=stop, cluster=client)
     except KeyboardInterrupt:
         stop.set()
         sys.stderr.write(f"snpid sweep: interrupted; finished runs are in {out / 'runs.jsonl'}; run the same command again to resume\n")
         raise SystemExit(130)
+    finally:
+        if client is not None:
+            client.close()
+    wall = time.monotonic() - wall0
     keys = {c.key for c in spec.cells()}
     rows = [r for r in rows if r["key"] in keys]
     problems = []
-    if spec.engine == "inprocess" and spec.crosscheck > 0:
+    if spec.engine in ("inprocess", "batch") and spec.crosscheck > 0:
         mismatches = sw.crosscheck(spec, rows, spec.crosscheck)
         if mismatches:
             problems.append(f"in-process and networked runs differ: {mismatches[:3]}")
@@ -538,7 +572,8 @@ def sweep_cmd(
             base = next(c for c in spec.cells() if c.scenario == m["scenario"] and c.controller == m["controller"] and c.jitter == m["jitter"] and c.loss == m["loss"])
             m["bisected"] = sw.bisect_margin(base, spec.threshold, spec.seeds, spec.engine, hi=max(spec.latency) * 2 or 0.4)
     figures = sw.plot(rows, out, spec.threshold)
-    report = _clean({"spec": asdict(spec), "runs": len(rows), "failed": sum(r["status"] != "ok" for r in rows), "summary": entries, "margins": margins, "figures": [str(p) for p in figures], "problems": problems})
+    engines = {e: sum(r["engine"] == e for r in rows) for e in sorted({r["engine"] for r in rows})}
+    report = _clean({"spec": asdict(spec), "runs": len(rows), "failed": sum(r["status"] != "ok" for r in rows), "engines": engines, "wall": wall, "cluster": cluster, "summary": entries, "margins": margins, "figures": [str(p) for p in figures], "problems": problems})
     write_results(out / "summary.json", report)
     sys.stderr.write(sw.format_summary(entries, margins) + "\n")
     for p in figures:

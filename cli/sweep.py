@@ -27,7 +27,7 @@ import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Mapping
 
 import numpy as np
 
@@ -38,7 +38,7 @@ from snpid.service.metrics import diverged, summarize
 from snpid.service.options import ControllerOptions
 from snpid.service.scenarios import get_scenario
 
-ENGINES = ("lockstep", "realtime", "inprocess")
+ENGINES = ("lockstep", "realtime", "inprocess", "batch")
 AXES = ("x", "y", "theta")
 
 
@@ -67,6 +67,25 @@ def parse_controller(spec: str) -> tuple[str, str, dict[str, Any]]:
 
 
 @dataclass(frozen=True)
+class Impairment:
+    """The parts of the network model that are the same in every cell of a sweep (see ``LatencyModel``)."""
+
+    burst_enter: float = 0.0
+    burst_exit: float = 0.5
+    burst_loss: float = 1.0
+    reorder: bool = False
+    duplicate: float = 0.0
+    pareto_shape: float = 3.0
+
+    @property
+    def is_default(self) -> bool:
+        return self == Impairment()
+
+
+DIRECTIONS = ("both", "cmd", "odom")
+
+
+@dataclass(frozen=True)
 class Cell:
     """One run of the grid. Times in seconds."""
 
@@ -83,6 +102,9 @@ class Cell:
     jitter_dist: str = "uniform"
     motor_lag: float = 0.0
     odom_noise: float = 0.0
+    direction: str = "both"  # where the impairment acts: both directions, commands only or odometry only
+    impairment: Impairment = Impairment()
+    grid: tuple[tuple[str, Any], ...] = ()  # the --grid values of this cell (also in params, resolved)
 
     @property
     def key(self) -> str:
@@ -90,17 +112,101 @@ class Cell:
         fields = [self.scenario, self.controller, self.latency, self.jitter, self.jitter_dist, self.loss, self.predictor, self.seed, self.duration]
         if self.motor_lag or self.odom_noise:  # (keys of sweeps made before these existed stay valid)
             fields += [self.motor_lag, self.odom_noise]
+        if self.direction != "both" or not self.impairment.is_default:
+            fields += [self.direction, asdict(self.impairment)]
         blob = json.dumps(fields, sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
     def latency_model(self) -> LatencyModel:
-        return LatencyModel(delay=self.latency, jitter=self.jitter, jitter_dist=self.jitter_dist, loss=self.loss)
+        i = self.impairment
+        return LatencyModel(
+            delay=self.latency, jitter=self.jitter, jitter_dist=self.jitter_dist, loss=self.loss,
+            burst_p_enter=i.burst_enter, burst_p_exit=i.burst_exit, burst_loss=i.burst_loss, reorder=i.reorder, duplicate=i.duplicate, pareto_shape=i.pareto_shape,
+        )
 
     def options(self, engine: str) -> tuple[ControllerOptions, PlantOptions]:
-        mode = "inprocess" if engine == "inprocess" else engine
+        mode = "inprocess" if engine in ("inprocess", "batch") else engine
         copts = ControllerOptions(scenario=self.scenario, controller=self.name, params=dict(self.params), seed=self.seed, duration=self.duration, predictor=self.predictor, mode=mode, stale_after=max(0.5, 4 * (self.latency + 2 * self.jitter)))
         model = self.latency_model()
-        return copts, PlantOptions(cmd_latency=model, odom_latency=model, motor_lag=self.motor_lag, odom_noise=self.odom_noise)
+        cmd = model if self.direction in ("both", "cmd") else LatencyModel()
+        odom = model if self.direction in ("both", "odom") else LatencyModel()
+        return copts, PlantOptions(cmd_latency=cmd, odom_latency=odom, motor_lag=self.motor_lag, odom_noise=self.odom_noise)
+
+
+# --------------------------------------------------------------------------- --grid
+def split_values(text: str) -> list[str]:
+    """Split ``V1,V2,...`` at the commas outside brackets, braces and quotes (values may be JSON lists/objects)."""
+    items, depth, quote, cur = [], 0, None, []
+    for ch in text:
+        if quote:
+            quote = None if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{(":
+            depth += 1
+        elif ch in "]})":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            items.append("".join(cur).strip())
+            cur = []
+            continue
+        cur.append(ch)
+    items.append("".join(cur).strip())
+    return items
+
+
+@dataclass(frozen=True)
+class GridAxis:
+    """One ``--grid KEY=V1,V2,...``: a controller parameter and its values; ``KEY[x,y]`` sets only those axes."""
+
+    key: str
+    axes: tuple[str, ...] | None
+    values: tuple[Any, ...]
+    text: str
+
+    @property
+    def label(self) -> str:
+        return self.key if self.axes is None else f"{self.key}[{','.join(self.axes)}]"
+
+
+def parse_grid(text: str) -> GridAxis:
+    """``KEY=V1,V2,...`` (each value as ``--param`` takes it: JSON or a bare string) -> GridAxis."""
+    key, eq, raw = text.partition("=")
+    key = key.strip()
+    if not eq or not key or not raw.strip():
+        raise SweepError(f"--grid {text!r}: expected KEY=V1,V2,... (e.g. kp=0.1,0.2,0.3)")
+    axes = None
+    if key.endswith("]") and "[" in key:
+        key, _, rest = key[:-1].partition("[")
+        axes = tuple(a.strip() for a in rest.split(",") if a.strip())
+        bad = [a for a in axes if a not in AXES]
+        if bad or not axes:
+            raise SweepError(f"--grid {text!r}: axes must be among x, y, theta, got {rest!r}")
+    values = []
+    for item in split_values(raw):
+        if not item:
+            raise SweepError(f"--grid {text!r}: an empty value")
+        try:
+            values.append(json.loads(item))
+        except json.JSONDecodeError:
+            values.append(item)
+    if axes is not None:
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise SweepError(f"--grid {text!r}: {key}[{','.join(axes)}] takes numbers, got {v!r}")
+    if len(set(map(json.dumps, values))) != len(values):
+        raise SweepError(f"--grid {text!r}: a value is repeated")
+    return GridAxis(key, axes, tuple(values), text)
+
+
+def _grid_value(axis: GridAxis, value: Any, base: Any) -> Any:
+    """The parameter value a grid point sets: ``value``, or ``base`` with only ``axis.axes`` replaced."""
+    if axis.axes is None:
+        return value
+    per = {a: (base[a] if isinstance(base, Mapping) else base) for a in AXES}
+    for a in axis.axes:
+        per[a] = value
+    return per
 
 
 @dataclass
@@ -122,6 +228,15 @@ class SweepSpec:
     threshold: float = 0.05
     motor_lag: float = 0.0  # plant realism, the same in every cell: wheel motor time constant, s
     odom_noise: float = 0.0  # odometry noise sigma per sample, m and rad
+    grid: list[str] = field(default_factory=list)  # --grid KEY=V1,V2,... (controller parameters crossed with the rest)
+    direction: list[str] = field(default_factory=lambda: ["both"])  # where the impairment acts: both, cmd, odom
+    burst_enter: float = 0.0  # Gilbert-Elliott loss, the same in every cell (LatencyModel's burst_p_enter ...)
+    burst_exit: float = 0.5
+    burst_loss: float = 1.0
+    reorder: bool = False
+    duplicate: float = 0.0
+    pareto_shape: float = 3.0
+    batch_size: int = 1024  # cells per batch of the batch engine (a task of the pool or the cluster)
 
     def validate(self) -> "SweepSpec":
         if self.engine not in ENGINES:
@@ -154,21 +269,68 @@ class SweepSpec:
             raise SweepError(f"motor_lag and odom_noise must be >= 0, got {self.motor_lag}, {self.odom_noise}")
         if not (self.threshold > 0):
             raise SweepError(f"--threshold must be > 0 m, got {self.threshold}")
-        LatencyModel(jitter_dist=self.jitter_dist)
+        try:
+            LatencyModel(jitter_dist=self.jitter_dist, burst_p_enter=self.burst_enter, burst_p_exit=self.burst_exit, burst_loss=self.burst_loss, reorder=self.reorder, duplicate=self.duplicate, pareto_shape=self.pareto_shape)
+        except ValueError as exc:
+            raise SweepError(str(exc)) from None
+        for d in self.direction:
+            if d not in DIRECTIONS:
+                raise SweepError(f"--direction values must be among {', '.join(DIRECTIONS)}, got {d!r}")
+        if self.batch_size < 1:
+            raise SweepError(f"--batch-size must be >= 1, got {self.batch_size}")
+        axes = [parse_grid(g) for g in self.grid]
+        if len({a.key for a in axes}) != len(axes):
+            raise SweepError("--grid: a parameter is given twice")
+        names = {parse_controller(c)[1] for c in self.controllers}
+        for axis in axes:
+            users = [n for n in names if axis.key in CONTROLLERS[n].defaults]
+            if not users:
+                raise SweepError(f"--grid {axis.text!r}: no controller of the sweep has a parameter {axis.key!r} ({', '.join(sorted(names))})")
+            for c in self.controllers:
+                _label, name, params = parse_controller(c)
+                if axis.key not in CONTROLLERS[name].defaults:
+                    continue
+                if axis.key in params:
+                    raise SweepError(f"--grid {axis.text!r}: {c!r} already sets {axis.key}")
+                for value in axis.values:  # a bad value fails here, naming it, not in a cell
+                    for scenario in self.scenarios:
+                        base = ControllerOptions(scenario=scenario, controller=name, params=params).controller_params()[axis.key]
+                        try:
+                            ControllerOptions(scenario=scenario, controller=name, params={**params, axis.key: _grid_value(axis, value, base)}).validate()
+                        except ValueError as exc:
+                            raise SweepError(f"--grid {axis.label}={json.dumps(value)}: {exc}") from None
         return self
+
+    def grid_axes(self) -> list[GridAxis]:
+        return [parse_grid(g) for g in self.grid]
+
+    def impairment(self) -> Impairment:
+        return Impairment(self.burst_enter, self.burst_exit, self.burst_loss, self.reorder, self.duplicate, self.pareto_shape)
 
     def cells(self) -> list[Cell]:
         out = []
-        for scenario, spec, latency, jitter, loss, predictor, seed in itertools.product(self.scenarios, self.controllers, self.latency, self.jitter, self.loss, self.predictor, range(self.seeds)):
-            label, name, params = parse_controller(spec)
-            if predictor:
-                label += "+predictor"
-            out.append(Cell(scenario, label, name, tuple(sorted(params.items())), latency, jitter, loss, predictor, seed, self.duration, self.jitter_dist, self.motor_lag, self.odom_noise))
+        axes = self.grid_axes()
+        imp = self.impairment()
+        for scenario, spec in itertools.product(self.scenarios, self.controllers):
+            label0, name, params0 = parse_controller(spec)
+            mine = [a for a in axes if a.key in CONTROLLERS[name].defaults]
+            resolved = ControllerOptions(scenario=scenario, controller=name, params=params0).controller_params() if mine else {}
+            for point in itertools.product(*(a.values for a in mine)):
+                params = dict(params0)
+                grid = []
+                for axis, value in zip(mine, point):
+                    params[axis.key] = _grid_value(axis, value, resolved[axis.key])
+                    grid.append((axis.label, value))
+                shown = {**params0, **{lab: v for lab, v in grid}}
+                label = name if not shown else f"{name}[{','.join(f'{k}={v}' for k, v in sorted(shown.items()))}]"
+                for latency, jitter, loss, direction, predictor, seed in itertools.product(self.latency, self.jitter, self.loss, self.direction, self.predictor, range(self.seeds)):
+                    lab = label + ("+predictor" if predictor else "") + ("" if direction == "both" else f"@{direction}")
+                    out.append(Cell(scenario, lab, name, tuple(sorted(params.items())), latency, jitter, loss, predictor, seed, self.duration, self.jitter_dist, self.motor_lag, self.odom_noise, direction, imp, tuple(grid)))
         return out
 
 
 # --------------------------------------------------------------------------- running cells
-def row_of(cell: Cell, results: dict[str, Any], engine: str, wall: float) -> dict[str, Any]:
+def row_of(cell: Cell, results: dict[str, Any], engine: str, wall: float, note: str | None = None) -> dict[str, Any]:
     """One tidy row: the cell's parameters, the metrics, the measured delays."""
     m = results.get("metrics", {})
     t = results.get("timing", {}) or {}
@@ -185,6 +347,7 @@ def row_of(cell: Cell, results: dict[str, Any], engine: str, wall: float) -> dic
         "motor_lag": cell.motor_lag,
         "odom_noise": cell.odom_noise,
         "seed": cell.seed,
+        "direction": cell.direction,
         "engine": engine,
         "status": results.get("status"),
         "reason": results.get("reason"),
@@ -206,12 +369,18 @@ def row_of(cell: Cell, results: dict[str, Any], engine: str, wall: float) -> dic
         row[f"applied_{direction}_p99"] = d.get("p99")
         row[f"{direction}_lost"] = st.get("lost")
     row["stale_ticks"] = (results.get("counters", {}).get("controller") or {}).get("stale_ticks")
+    for label, value in cell.grid:
+        row[f"grid_{label}"] = value
+    if note:
+        row["engine_note"] = note
     row["wall"] = wall
     return row
 
 
-def run_cell(cell: Cell, engine: str, stop: threading.Event | None = None) -> dict[str, Any]:
-    """Run one cell with ``engine``; return its row."""
+def run_cell(cell: Cell, engine: str, stop: threading.Event | None = None, note: str | None = None) -> dict[str, Any]:
+    """Run one cell with ``engine`` (``batch`` runs it as a batch of one); return its row."""
+    if engine == "batch":
+        return run_task([cell], "batch")[0]
     copts, popts = cell.options(engine)
     t0 = time.perf_counter()
     if engine == "inprocess":
@@ -222,11 +391,64 @@ def run_cell(cell: Cell, engine: str, stop: threading.Event | None = None) -> di
         from snpid.cli.launch import run_networked
 
         results, _code = run_networked(copts, popts, rerun="off", handle_signals=False, stop=stop, stderr=_quiet_stderr())
-    return row_of(cell, results, engine, time.perf_counter() - t0)
+    return row_of(cell, results, engine, time.perf_counter() - t0, note)
 
 
-def _inprocess_worker(args: tuple[Cell, str]) -> dict[str, Any]:
-    return run_cell(*args)
+def batch_fallback(cell: Cell) -> str | None:
+    """Why the batch engine runs this cell on the scalar in-process engine instead (None: it does not)."""
+    from snpid.cli.batch import unsupported
+
+    return unsupported(*cell.options("batch"))
+
+
+def run_task(cells: list[Cell], engine: str) -> list[dict[str, Any]]:
+    """One unit of work (of the local pool or a Dask worker): cells with one engine; their rows.
+
+    ``batch``: the cells run as one batch (``snpid.cli.batch``; they share a batch key), each row's
+    ``wall`` the batch's wall time shared out. Networked engines run the plant and controller
+    processes on this machine's loopback.
+    """
+    if engine != "batch":
+        return [run_cell(c, engine) for c in cells]
+    from snpid.cli.batch import run_batch_cells
+
+    run = run_batch_cells([c.options("batch") for c in cells])
+    share = run.wall / len(cells)
+    return [row_of(c, r, "batch", share) for c, r in zip(cells, run.results)]
+
+
+def plan_tasks(cells: list[Cell], engine: str, batch_size: int) -> list[tuple[list[Cell], str]]:
+    """Split the cells to run into tasks: batches of up to ``batch_size`` (engine ``batch``), else one cell each.
+
+    With ``batch``, a cell the batch engine does not vectorise (a controller without a batch law,
+    motor lag) becomes an ``inprocess`` task of its own: the row's ``engine`` says what ran.
+    """
+    if engine != "batch":
+        return [([c], engine) for c in cells]
+    from snpid.cli.batch import batch_key
+
+    groups: dict[tuple, list[Cell]] = {}
+    scalar: list[tuple[list[Cell], str]] = []
+    for c in cells:
+        if batch_fallback(c):
+            scalar.append(([c], "inprocess", True))  # type: ignore[arg-type]
+            continue
+        groups.setdefault(batch_key(*c.options("batch")), []).append(c)
+    tasks = []
+    for group in groups.values():
+        for i in range(0, len(group), batch_size):
+            tasks.append((group[i:i + batch_size], "batch"))
+    return tasks + scalar
+
+
+def _task_worker(args: tuple[list[Cell], str]) -> list[dict[str, Any]]:
+    cells, engine = args[0], args[1]
+    fallback = len(args) > 2 and args[2]
+    rows = run_task(cells, engine)
+    if engine == "inprocess" and fallback:  # a batch sweep's fallback: say why in the row
+        for r, c in zip(rows, cells):
+            r["engine_note"] = f"batch engine: {batch_fallback(c)}"
+    return rows
 
 
 def _quiet_stderr():
@@ -323,23 +545,34 @@ def compact_runs(out: Path, loaded: LoadedRows, warn: Any = None) -> None:
 
 
 class Progress:
-    """A one-line progress bar with an estimate of the time left, on stderr."""
+    """Progress as cells finish, on stderr: count, rate (cells/s), time left; one line, rewritten."""
 
-    def __init__(self, total: int, done: int = 0) -> None:
+    def __init__(self, total: int, done: int = 0, stream: Any = None) -> None:
         self.total, self.done, self.start, self.fresh = total, done, time.monotonic(), 0
+        self.stream = stream or sys.stderr
+        self.tty = getattr(self.stream, "isatty", lambda: False)()
+        self._last_line = 0.0
 
-    def tick(self, row: dict[str, Any]) -> None:
-        self.done += 1
-        self.fresh += 1
+    def tick(self, row: dict[str, Any], count: int = 1) -> None:
+        self.done += count
+        self.fresh += count
         elapsed = time.monotonic() - self.start
-        left = (self.total - self.done) * elapsed / self.fresh if self.fresh else math.nan
+        rate = self.fresh / elapsed if elapsed > 0 else math.nan
+        left = (self.total - self.done) / rate if rate and math.isfinite(rate) and rate > 0 else math.nan
         width = 30
         filled = int(width * self.done / max(1, self.total))
-        sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total}  eta {_hms(left)}  last: {row['scenario']} {row['controller']} {1000 * row['latency']:.0f} ms seed {row['seed']} {row['status']}   ")
-        sys.stderr.flush()
+        text = f"[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total}  {rate:.1f} cells/s  eta {_hms(left)}  last: {row['scenario']} {row['controller']} {1000 * row['latency']:.0f} ms seed {row['seed']} {row['status']} ({row['engine']})"
+        now = time.monotonic()
+        if self.tty:
+            self.stream.write("\r" + text + "   ")
+        elif now - self._last_line >= 5.0 or self.done >= self.total:  # a log file: a line every 5 s at most
+            self.stream.write(text + "\n")
+            self._last_line = now
+        self.stream.flush()
 
     def close(self) -> None:
-        sys.stderr.write("\n")
+        if self.tty:
+            self.stream.write("\n")
 
 
 def _hms(seconds: float) -> str:
@@ -349,8 +582,11 @@ def _hms(seconds: float) -> str:
     return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
 
 
-def run_sweep(spec: SweepSpec, out: Path, stop: threading.Event | None = None, progress: bool = True) -> list[dict[str, Any]]:
-    """Run every cell not already in ``out/runs.jsonl``; return all rows (old and new)."""
+def run_sweep(spec: SweepSpec, out: Path, stop: threading.Event | None = None, progress: bool = True, cluster: Any = None) -> list[dict[str, Any]]:
+    """Run every cell not already in ``out/runs.jsonl``; return all rows (old and new).
+
+    ``cluster``: a ``dask.distributed.Client`` (:func:`connect_cluster`) to run the tasks on; None: the local pool.
+    """
     spec.validate()
     out.mkdir(parents=True, exist_ok=True)
     (out / "sweep.json").write_text(json.dumps(asdict(spec), indent=2) + "\n")
@@ -364,34 +600,23 @@ def run_sweep(spec: SweepSpec, out: Path, stop: threading.Event | None = None, p
     stop = stop or threading.Event()
     lock = threading.Lock()
 
-    def record(row: dict[str, Any]) -> None:
-        if row.get("status") == "interrupted":
-            return  # not recorded: a resumed sweep runs it again
+    def record(new: list[dict[str, Any]]) -> None:
+        keep = [r for r in new if r.get("status") != "interrupted"]  # not recorded: a resumed sweep runs it again
+        if not keep:
+            return
         with lock, jsonl.open("a") as handle:
-            handle.write(json.dumps(row, allow_nan=False, default=_json_default) + "\n")
+            handle.write("".join(json.dumps(r, allow_nan=False, default=_json_default) + "\n" for r in keep))
             handle.flush()
-        rows.append(row)
+        rows.extend(keep)
         if bar is not None:
-            bar.tick(row)
+            bar.tick(keep[-1], len(keep))
 
-    workers = max(1, min(spec.workers, len(todo) or 1))
-    pool: Any = ProcessPoolExecutor(max_workers=workers) if spec.engine == "inprocess" else ThreadPoolExecutor(max_workers=workers)
-    pending: set[Future] = set()
-    queue = iter(todo)
+    tasks = plan_tasks(todo, spec.engine, spec.batch_size)
     try:
-        with pool:
-            while True:
-                while not stop.is_set() and len(pending) < 2 * workers:
-                    cell = next(queue, None)
-                    if cell is None:
-                        break
-                    fut = pool.submit(_inprocess_worker, (cell, spec.engine)) if spec.engine == "inprocess" else pool.submit(run_cell, cell, spec.engine, stop)
-                    pending.add(fut)
-                if not pending:
-                    break
-                finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    record(fut.result())
+        if cluster is not None:
+            _run_on_cluster(cluster, tasks, record, stop)
+        else:
+            _run_locally(spec, tasks, record, stop)
     except KeyboardInterrupt:
         stop.set()
         raise
@@ -401,6 +626,68 @@ def run_sweep(spec: SweepSpec, out: Path, stop: threading.Event | None = None, p
     return rows
 
 
+def _run_locally(spec: SweepSpec, tasks: list[tuple[list[Cell], str]], record: Any, stop: threading.Event) -> None:
+    """The embedded default: a local pool of ``spec.workers`` (processes for in-process work, threads for networked cells)."""
+    workers = max(1, min(spec.workers, len(tasks) or 1))
+    local = all(task[1] in ("inprocess", "batch") for task in tasks)
+    pool: Any = ProcessPoolExecutor(max_workers=workers) if local else ThreadPoolExecutor(max_workers=workers)
+    pending: set[Future] = set()
+    queue = iter(tasks)
+    with pool:
+        while True:
+            while not stop.is_set() and len(pending) < 2 * workers:
+                task = next(queue, None)
+                if task is None:
+                    break
+                cells, engine = task[0], task[1]
+                if engine in ("inprocess", "batch"):
+                    pending.add(pool.submit(_task_worker, task))
+                else:
+                    pending.add(pool.submit(run_cell, cells[0], engine, stop))
+            if not pending:
+                break
+            finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                result = fut.result()
+                record(result if isinstance(result, list) else [result])
+
+
+class ClusterError(RuntimeError):
+    """The Dask cluster cannot be used (printed as one line, exit code 2)."""
+
+
+def connect_cluster(address: str, timeout: float = 10.0) -> Any:
+    """A ``dask.distributed.Client`` for the scheduler at ``address`` (tcp://HOST:PORT), or ClusterError."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ClusterError("--cluster needs Dask distributed: pip install 'snpid[dask]'") from None
+    try:
+        return Client(address, timeout=f"{timeout}s", set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        first = " ".join(str(exc).split())[:200]
+        raise ClusterError(f"cannot reach the Dask scheduler at {address}: {first}") from None
+
+
+def _run_on_cluster(client: Any, tasks: list[tuple[list[Cell], str]], record: Any, stop: threading.Event) -> None:
+    """Submit every task to the Dask scheduler; record rows as tasks finish.
+
+    A worker lost mid-task is the scheduler's to handle: it runs the task again on another worker
+    (``distributed.scheduler.allowed-failures`` times), so each cell still gives exactly one row.
+    """
+    from distributed import as_completed
+
+    futures = [client.submit(_task_worker, task, pure=False, key=f"snpid-sweep-{i}-{task[0][0].key}") for i, task in enumerate(tasks)]
+    done = as_completed(futures)
+    try:
+        for fut in done:
+            if stop.is_set():
+                break
+            record(fut.result())
+    finally:
+        client.cancel([f for f in futures if not f.done()])
+
+
 def _json_default(obj: Any) -> Any:
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
@@ -408,9 +695,13 @@ def _json_default(obj: Any) -> Any:
 
 
 def crosscheck(spec: SweepSpec, rows: list[dict[str, Any]], n: int) -> list[dict[str, Any]]:
-    """Re-run ``n`` in-process cells over Zenoh in lockstep; return the mismatches (empty = all equal)."""
+    """Re-run ``n`` in-process or batch cells over Zenoh in lockstep; return the mismatches (empty = all equal).
+
+    The sample is spread over the rows (first, last and evenly between), batch rows first.
+    """
     cells = {c.key: c for c in spec.cells()}
-    ok = [r for r in rows if r["engine"] == "inprocess" and r["key"] in cells and r["status"] == "ok"]
+    ok = [r for r in rows if r["engine"] == "batch" and r["key"] in cells and r["status"] == "ok"]
+    ok = ok or [r for r in rows if r["engine"] == "inprocess" and r["key"] in cells and r["status"] == "ok"]
     if not ok or n <= 0:
         return []
     picks = [ok[i] for i in np.linspace(0, len(ok) - 1, num=min(n, len(ok)), dtype=int)]
@@ -420,7 +711,7 @@ def crosscheck(spec: SweepSpec, rows: list[dict[str, Any]], n: int) -> list[dict
         for col in (f"{m}_{a}" for m in ("rms", "mad") for a in AXES):
             a, b = row[col], net[col]
             if a is None or b is None or abs(a - b) > 1e-9 * max(1.0, abs(a)):
-                mismatches.append({"key": row["key"], "column": col, "inprocess": a, "lockstep": b})
+                mismatches.append({"key": row["key"], "column": col, row["engine"]: a, "lockstep": b})
     return mismatches
 
 
