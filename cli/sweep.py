@@ -678,7 +678,7 @@ def _run_on_cluster(client: Any, tasks: list[tuple[list[Cell], str]], record: An
     from distributed import as_completed
 
     futures = [client.submit(_task_worker, task, pure=False, key=f"snpid-sweep-{i}-{task[0][0].key}") for i, task in enumerate(tasks)]
-    done = as_completed(futures)
+    done = as_completed(futures, loop=client.loop)
     try:
         for fut in done:
             if stop.is_set():

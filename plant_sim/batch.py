@@ -150,8 +150,9 @@ def draw_queues(models: Sequence[LatencyModel], seeds: Sequence[int], m: int) ->
 def _draw_machine(p: _Params, seeds: Sequence[int], m: int) -> tuple[np.ndarray, ...]:
     """The general case: consume each cell's stream message by message, vectorised across cells."""
     n = len(seeds)
-    per_msg = (p.p_enter > 0.0) + (p.loss > 0.0) + ((p.p_enter > 0.0) & (p.p_burst > 0.0)) + 2 * (p.jitter > 0.0)
-    per_msg = per_msg + (p.dup > 0.0) * (1 + 2 * (p.jitter > 0.0))
+    on = lambda mask: mask.astype(np.int64)  # noqa: E731  (bool + bool is "or" in numpy)
+    jit = on(p.jitter > 0.0)
+    per_msg = on(p.p_enter > 0.0) + on(p.loss > 0.0) + on((p.p_enter > 0.0) & (p.p_burst > 0.0)) + 2 * jit + on(p.dup > 0.0) * (1 + 2 * jit)
     width = int(per_msg.max()) * m + 4
     u = np.empty((n, width))
     for i, s in enumerate(seeds):

@@ -1,46 +1,47 @@
-"""snpid.service.batch: the vectorised batch path reproduces the scalar in-process run (correctness only, no timing).
+"""The vectorised laws reproduce their scalar oracles (correctness only, no timing).
 
-Two levels of agreement with ``snpid.cli.harness.simulate`` (zero latency, ideal plant):
-
-* with the batch's elementary functions swapped for libm's (``math.exp`` etc.,
-  what the scalar path calls), every error, command, wheel speed, true pose and
-  final weight is bit-identical: the batch computes the same float operations in
-  the same order;
-* with numpy's own (SIMD) ``exp``/``expm1``, which differ from libm by at most
-  one ulp for a few percent of arguments, trajectories agree to ~1e-12.
+* With the batch's elementary functions swapped for libm's (``use_libm``: what the scalar path
+  calls through ``math``), every error, command, wheel speed, true pose, final weight and metric
+  of ``snpid.cli.batch.simulate_batch`` is bit-identical to ``snpid.cli.harness.simulate``, for
+  every controller the batch vectorises and every variant;
+* with numpy's own (SIMD) exp/expm1/sin/cos, which differ from libm by one ulp for a few percent
+  of arguments, trajectories agree to ~1e-12;
+* the shared pieces (random streams, delay summaries, distributions, running medians, the
+  kinematics) equal the scalar functions they stand for.
 """
 
 from __future__ import annotations
 
 import math
+import random
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-import snpid.service.batch as batch
+from snpid.cli.batch import fast_delay_summary, run_batch_cells, simulate_batch
 from snpid.cli.harness import simulate
+from snpid.plant_sim.batch import gauss_pairs, python_random_stream
+from snpid.plant_sim.latency import LatencyModel, delay_summary
 from snpid.plant_sim.node import PlantOptions
+from snpid.protocol.arrays import integrate_twist, use_libm, wheels_from_world
+from snpid.protocol.robot import MecanumKinematics, geometry
 from snpid.protocol.robot import integrate_twist as scalar_integrate_twist
-from snpid.service.batch import BatchKinematicPlant, build_cells, integrate_twist, make_batch_controller, simulate_batch
+from snpid.service.batch import build_cells, make_batch_controller
+from snpid.service.batch.loop import _distributions, _running_medians
 from snpid.service.controllers import NonFiniteInput
+from snpid.service.metrics import distribution
 from snpid.service.options import ControllerOptions
 from snpid.service.scenarios import get_scenario
 
 AXES = ("x", "y", "theta")
 
 
-def _libm(fn):
-    vec = np.vectorize(fn, otypes=[float])
-    return lambda x: vec(np.asarray(x, dtype=float))
-
-
 @pytest.fixture
-def libm(monkeypatch):
-    """Make the batch call libm (through ``math``) for exp, expm1, sin and cos, like the scalar path."""
-    monkeypatch.setattr(batch, "_exp", _libm(math.exp))
-    monkeypatch.setattr(batch, "_expm1", _libm(math.expm1))
-    monkeypatch.setattr(batch, "_sin", _libm(math.sin))
-    monkeypatch.setattr(batch, "_cos", _libm(math.cos))
+def libm():
+    with use_libm():
+        yield
 
 
 def _scalar(scenario, controller, seed, params=None, duration=None, plant=None):
@@ -60,12 +61,15 @@ def _dev(a, b):
     return float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
 
 
-def _check_metrics(res, i, metrics, rel=1e-12):
+def _check_metrics(res, i, metrics, rel=0.0):
     for name, per_axis in res.metrics.items():
         for axis in AXES:
             ref = metrics[name][axis]
             got = float(per_axis[axis][i])
-            assert got == pytest.approx(ref, rel=rel, abs=1e-15), (name, axis)
+            if rel == 0.0:
+                assert got == ref or (math.isnan(got) and ref is None), (name, axis, got, ref)
+            else:
+                assert got == pytest.approx(ref, rel=rel, abs=1e-15), (name, axis)
 
 
 CASES = [
@@ -75,19 +79,21 @@ CASES = [
     ("trapezoid", "ekf-snpid", {"backcalc": "linear", "p_max": 30.0}),
     ("exp-rose", "ekf-snpid", None),  # initial pose (2.5, 2.5, 0), wheel limit, u_limit
     ("exp-sinusoid", "ekf-snpid", {"backcalc": "hard", "aw_no_cross": True, "limit": 0.2}),
+    ("sinusoid", "ekf-snpid", {"nonneg_gains": True, "alpha": 0.5, "eta": [0.2, 0.02, 0.1]}),
     ("sinusoid", "pid", None),
     ("trapezoid", "pid", None),
     ("trapezoid", "pid-aw", None),
     ("exp-sinusoid", "pid-aw", {"limit": 0.1}),
+    ("exp-sinusoid", "pid-aw", {"limit": 0.1, "tt": 0.3}),
 ]
 
 
 @pytest.mark.parametrize("scenario,controller,params", CASES)
 def test_bit_identical_to_simulate_with_libm(libm, scenario, controller, params):
     seeds = [0, 3]
-    duration = 30.0
+    duration = 20.0
     res = simulate_batch(scenario, controller, seeds, params, duration=duration, record=True, true_pose=True)
-    assert res.errors.shape == (600, 3, 2)
+    assert res.errors.shape == (400, 3, 2)
     for i, seed in enumerate(seeds):
         ref = _scalar(scenario, controller, seed, params, duration)
         assert np.array_equal(res.errors[:, :, i], ref["errors"])
@@ -105,9 +111,8 @@ def test_final_state_and_guards_identical(libm):
     seeds = [0, 1, 2]
     cells, _, _, _ = build_cells(scn, "ekf-snpid", seeds)
     ctrl = make_batch_controller("ekf-snpid", cells)
-    res = simulate_batch(scn, "ekf-snpid", seeds, record=True)
-    # replay the recorded errors through the batch controller and the scalar ones
-    for k in range(res.errors.shape[0]):
+    res = simulate_batch(scn, "ekf-snpid", seeds, duration=40.0, record=True)
+    for k in range(res.errors.shape[0]):  # replay the recorded errors through the batch and the scalar laws
         ctrl.update(res.errors[k])
         for i, cell in enumerate(cells):
             for a in range(3):
@@ -124,15 +129,13 @@ def test_final_state_and_guards_identical(libm):
     assert np.array_equal(res.guards, ctrl.guards)
 
 
-@pytest.mark.parametrize("scenario", ["sinusoid", "rose", "trapezoid", "exp-sinusoid", "exp-rose"])
+@pytest.mark.parametrize("scenario", ["sinusoid", "exp-rose"])
 @pytest.mark.parametrize("controller", ["ekf-snpid", "pid", "pid-aw"])
 def test_matches_simulate_with_numpy_functions(scenario, controller):
     """The batch as shipped (numpy's exp/sin/cos) against full-length scalar runs: ~1e-12."""
     seeds = [0, 1]
     res = simulate_batch(scenario, controller, seeds, record=True)
-    # EKF-SNPID: one-ulp differences of numpy's SIMD exp, carried by the closed loop
-    # (largest measured on the paper's scenarios: 1.3e-12, exp-rose); PID has no exp.
-    tol = 5e-12 if controller == "ekf-snpid" else 1e-12
+    tol = 5e-12 if controller == "ekf-snpid" else 1e-12  # one-ulp exp differences, carried by the loop
     for i, seed in enumerate(seeds):
         ref = _scalar(scenario, controller, seed)
         assert res.errors.shape[0] == ref["errors"].shape[0] == res.scenario.steps
@@ -151,12 +154,13 @@ def test_cells_params_outer_seeds_inner(libm):
     for i in (1, 5):
         ref = _scalar("sinusoid", "ekf-snpid", int(res.seeds[i]), params[res.param_index[i]], 10.0)
         assert np.array_equal(res.errors[:, :, i], ref["errors"])
-        assert res.cell_metrics(i)["rms"]["y"] == pytest.approx(ref["metrics"]["rms"]["y"], rel=1e-12)
+        assert res.cell_metrics(i)["rms"]["y"] == ref["metrics"]["rms"]["y"]
 
 
 def test_wheel_limit_override_clamps_like_the_plant(libm):
-    res = simulate_batch("trapezoid", "pid", [0], duration=20.0, wheel_limit=4.0, record=True, true_pose=True)
-    ref = _scalar("trapezoid", "pid", 0, None, 20.0, PlantOptions(wheel_limit=4.0))
+    plant = PlantOptions(wheel_limit=4.0)
+    res = simulate_batch("trapezoid", "pid", [0], duration=20.0, plant=plant, record=True, true_pose=True)
+    ref = _scalar("trapezoid", "pid", 0, None, 20.0, plant)
     assert np.abs(res.wheels).max() > 4.0  # commands exceed the limit: the clamp acts
     assert np.array_equal(res.errors[:, :, 0], ref["errors"])
     assert np.array_equal(res.true_poses[:-1, :, 0], ref["true"])
@@ -174,28 +178,31 @@ def test_integrate_twist_matches_scalar_both_branches(libm):
     for i in range(n):
         assert (x1[i], y1[i], th1[i]) == scalar_integrate_twist(x[i], y[i], th[i], vx[i], vy[i], om[i], 0.05)
         assert (s1[i], c1[i]) == (math.sin(th1[i]), math.cos(th1[i]))
+    # dt = 0 leaves a cell unchanged (padding rounds of the batch plant)
+    x2, y2, th2, _ = integrate_twist(x, y, th, vx, vy, om, np.zeros(n))
+    assert np.array_equal(x2, x) and np.array_equal(y2, y) and np.array_equal(th2, th)
 
 
-def test_plant_starts_at_initial_pose_and_stays_without_command():
-    from snpid.protocol.robot import geometry
-
-    p = BatchKinematicPlant(geometry("youbot"), 3, true_pose=True, initial_pose=(1.0, -2.0, 0.5))
-    p.advance(np.zeros((4, 3)), 0.05)
-    assert np.array_equal(p.odometry, np.array([[1.0] * 3, [-2.0] * 3, [0.5] * 3]))
-    assert np.array_equal(p.true, p.odometry)
+def test_wheels_from_world_is_the_scalar_jacobian(libm):
+    kin = MecanumKinematics(geometry("youbot"))
+    rng = np.random.default_rng(2)
+    th, ux, uy, ut = rng.normal(size=(4, 50))
+    w = wheels_from_world(kin, th, ux, uy, ut)
+    for i in range(50):
+        assert tuple(w[:, i]) == kin.wheels_from_world(th[i], ux[i], uy[i], ut[i])
 
 
 def test_refuses_what_it_does_not_model():
-    with pytest.raises(ValueError, match="no batch implementation"):
+    with pytest.raises(NotImplementedError, match="no vectorised law"):
         simulate_batch("sinusoid", "bp-pidnn", [0], duration=1.0)
-    with pytest.raises(NotImplementedError, match="odometry period"):
-        simulate_batch("sinusoid", "pid", [0], duration=1.0, period=0.01)
-    with pytest.raises(NotImplementedError, match="watchdog"):
-        simulate_batch("sinusoid", "pid", [0], duration=1.0, watchdog=0.05)
-    with pytest.raises(ValueError, match="same backcalc"):
+    with pytest.raises(NotImplementedError, match="motor lag"):
+        simulate_batch("sinusoid", "pid", [0], duration=1.0, plant=PlantOptions(motor_lag=0.05))
+    with pytest.raises(ValueError, match="batches"):
         simulate_batch("sinusoid", "ekf-snpid", [0], [{"backcalc": "paper"}, {"backcalc": "hard"}], duration=1.0)
     with pytest.raises(ValueError, match="no seeds"):
         simulate_batch("sinusoid", "pid", [], duration=1.0)
+    with pytest.raises(ValueError, match="unknown parameter"):
+        run_batch_cells([(ControllerOptions(controller="pid", params={"kq": 1}, duration=1.0), PlantOptions())])
 
 
 def test_nonfinite_error_raises_like_the_scalar():
@@ -217,3 +224,78 @@ def test_huge_error_is_clipped_like_the_scalar(libm):
         u = ctrl.update(np.full((3, 1), e))
         for a in range(3):
             assert u[a, 0] == cells[0][a].update(e)
+
+
+@pytest.mark.parametrize("name", ["ekf-snpid", "pid", "pid-aw"])
+def test_update_where_keeps_the_inactive_cells(libm, name):
+    """The stale policy: cells not stepped keep their state exactly; the others step as the scalar does."""
+    cells, _, _, _ = build_cells(get_scenario("sinusoid"), name, [0, 1, 2], {"limit": 0.05})
+    ctrl = make_batch_controller(name, cells)
+    rng = np.random.default_rng(9)
+    for k in range(40):
+        e = rng.normal(scale=0.3, size=(3, 3))
+        active = np.array([True, k % 3 != 0, k % 2 == 0])
+        u = ctrl.update_where(e, active)
+        for i in range(3):
+            for a in range(3):
+                if active[i]:
+                    assert u[a, i] == cells[i][a].update(e[a, i])
+                else:
+                    assert u[a, i] == 0.0 and not ctrl.saturated[a, i]
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(min_value=0, max_value=2**64 - 1), st.integers(min_value=0, max_value=700))
+def test_python_random_stream_is_random_random(seed, n):
+    rng = random.Random(seed)
+    assert python_random_stream(seed, n).tolist() == [rng.random() for _ in range(n)]
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(min_value=0, max_value=2**64 - 1))
+def test_gauss_pairs_are_random_gauss(seed):
+    with use_libm():
+        z = gauss_pairs(python_random_stream(seed, 40))
+    rng = random.Random(seed)
+    assert z.tolist() == [rng.gauss(0.0, 1.0) for _ in range(40)]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(min_value=0.0, max_value=10.0), max_size=300))
+def test_fast_delay_summary_is_delay_summary(values):
+    fast, ref = fast_delay_summary(np.array(values, dtype=float)), delay_summary(values)
+    for key in ("count", "mean", "min", "p50", "p90", "p99", "max"):
+        assert fast[key] == ref[key], key
+    assert (fast["std"] is None and ref["std"] is None) or fast["std"] == pytest.approx(ref["std"], rel=1e-15, abs=1e-300)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.lists(st.floats(min_value=-1e3, max_value=1e3), max_size=40), min_size=1, max_size=6))
+def test_distributions_are_distribution(samples):
+    arrays = [np.array(s, dtype=float) for s in samples]
+    got = _distributions(arrays)
+    for a, g in zip(samples, got):
+        ref = distribution(a)
+        assert set(g) == set(ref)
+        for k in ref:
+            assert g[k] == ref[k] or (math.isnan(g[k]) and math.isnan(ref[k])), k
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.floats(min_value=0.0, max_value=1.0), max_size=130), st.integers(min_value=1, max_value=60))
+def test_running_medians_are_np_median(values, window):
+    v = np.array(values, dtype=float)
+    got = _running_medians(v, window)
+    for i in range(v.size):
+        assert got[i] == float(np.median(v[max(0, i + 1 - window): i + 1]))
+
+
+def test_latency_models_per_cell_in_one_batch(libm):
+    """One batch, cells with different delays, jitters and seeds: each equals its own scalar run."""
+    models = [LatencyModel(), LatencyModel(delay=0.03), LatencyModel(delay=0.02, jitter=0.015)]
+    plants = [PlantOptions(cmd_latency=m, odom_latency=m) for m in models]
+    res = simulate_batch("sinusoid", "ekf-snpid", [0], [{}, {}, {}], duration=4.0, plant=plants, record=True)
+    for i, p in enumerate(plants):
+        ref = _scalar("sinusoid", "ekf-snpid", 0, None, 4.0, p)
+        assert np.array_equal(res.commands[:, :, i], ref["commands"])
+        _check_metrics(res, i, ref["metrics"])

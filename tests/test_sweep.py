@@ -92,3 +92,30 @@ def test_latency_margin_by_bisection_brackets_the_threshold() -> None:
     # bisection keeps a bracket [good, bad] of width <= tol around the returned midpoint
     assert at(max(0.0, margin - 0.001)) <= threshold < at(margin + 0.001)
     assert sw.bisect_margin(base, 10.0, seeds=1, engine="inprocess", hi=0.03) is None  # never passed
+
+
+def test_batch_engine_sweep_cli_grid_fallback_and_crosscheck(tmp_path, subprocess_env) -> None:
+    """--engine batch with a --grid and a controller it cannot vectorise: rows equal the in-process engine's."""
+    out = tmp_path / "batch"
+    args = ["--scenarios", "sinusoid", "--controllers", "pid,hr-pidnn", "--latency", "0,30ms", "--jitter", "0,5ms", "--seeds", "1", "--duration", "3", "--grid", "kp[x,y]=0.2,0.4"]
+    proc = subprocess.run([sys.executable, "-m", "snpid.cli", "sweep", "--out", str(out), "--engine", "batch", "--crosscheck", "1", "--json", *args], env=subprocess_env, capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["runs"] == 12 and report["engines"] == {"batch": 8, "inprocess": 4}
+    assert "cross-check passed" in proc.stderr and "cells/s" in proc.stderr
+    rows = sw.load_rows(out / "runs.jsonl").rows
+    fallback = [r for r in rows if r["engine"] == "inprocess"]
+    assert {r["controller"] for r in fallback} == {"hr-pidnn"} and all("no vectorised law" in r["engine_note"] for r in fallback)
+    assert {r["grid_kp[x,y]"] for r in rows if r["engine"] == "batch"} == {0.2, 0.4}
+    spec = sw.SweepSpec(scenarios=["sinusoid"], controllers=["pid", "hr-pidnn"], latency=[0.0, 0.03], jitter=[0.0, 0.005], seeds=1, duration=3.0, grid=["kp[x,y]=0.2,0.4"], engine="inprocess")
+    scalar = {r["key"]: r for r in sw.run_sweep(spec, tmp_path / "scalar", progress=False)}
+    assert set(scalar) == {r["key"] for r in rows}
+    for r in rows:
+        ref = scalar[r["key"]]
+        for col, value in r.items():
+            if col in ("wall", "engine", "engine_note"):
+                continue
+            assert value == pytest.approx(ref[col], rel=1e-9, abs=1e-15) if isinstance(value, float) else value == ref[col], col
+    # a bad --grid value is exit 2 naming it
+    bad = subprocess.run([sys.executable, "-m", "snpid.cli", "sweep", "--out", str(out), "--engine", "batch", *args[:-1], "kp[x,y]=0.2,oops"], env=subprocess_env, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--grid" in bad.stderr and "oops" in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
