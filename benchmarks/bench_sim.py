@@ -4,11 +4,11 @@ Scalar: ticks per second of one full in-process run (controller loop + plant
 model + lockstep schedule), records off, for each controller; an axis-step is
 one axis controller update, so axis-steps/s = 3 x ticks/s.
 
-Batch: ``simulate_batch`` over N cells (seeds 0..N-1) for N in a ladder, one
-process, numpy's element-wise kernels (single-threaded). Timed as its two
-halves, ``prepare_batch`` (building the N x 3 scalar controllers the cells are
-read from, the batch controller and plant) and ``run_batch`` (stepping):
-reported for stepping alone and end to end.
+Batch: ``snpid.cli.batch.simulate_batch`` over N cells (seeds 0..N-1) for N in a
+ladder, one process, numpy's element-wise kernels (single-threaded), end to end
+(schedule, stepping, metrics; the "stepping" figures equal the end-to-end ones
+since the batch engine has no separate set-up half any more). Cells per second
+of the three sweep engines side by side: ``benchmarks/bench_sweep.py``.
 Scalar and batch passes are interleaved per round.
 """
 
@@ -19,7 +19,7 @@ from typing import Any
 
 from benchmarks.common import summary
 from snpid.cli.harness import simulate
-from snpid.service.batch import prepare_batch, run_batch
+from snpid.cli.batch import simulate_batch
 from snpid.service.controllers import CONTROLLERS
 from snpid.service.options import ControllerOptions
 from snpid.service.scenarios import get_scenario
@@ -37,13 +37,10 @@ def _scalar_pass(controller: str, duration: float | None) -> float:
 
 def _batch_pass(controller: str, n: int, duration: float) -> tuple[float, float, int]:
     """(end-to-end seconds, build seconds, axis-steps)."""
-    scn = get_scenario(SCENARIO).with_overrides(duration=duration)
     t0 = time.perf_counter()
-    setup = prepare_batch(scn, controller, range(n))
-    t1 = time.perf_counter()
-    res = run_batch(setup)
+    res = simulate_batch(SCENARIO, controller, range(n), duration=duration)
     t2 = time.perf_counter()
-    return t2 - t0, t1 - t0, res.axis_steps
+    return t2 - t0, 0.0, res.axis_steps
 
 
 def run(quick: bool = False, log=print) -> dict[str, Any]:
