@@ -392,7 +392,7 @@ def plant_cmd(ctx: typer.Context) -> None:
 def paper_cmd(
     scenarios: str = typer.Option("sinusoid,rose,trapezoid", "--scenarios", help="Comma-separated studies: sinusoid (Table 1), rose (Table 2), trapezoid (Fig. 17), exp-sinusoid, exp-rose (Tables 3-4, re-run in simulation)."),
     seeds: int = typer.Option(10, "--seeds", help="Seeds per adaptive controller (their initial weights are random)."),
-    variants: bool = typer.Option(True, "--variants/--no-variants", help="Also run EKF-SNPID's 'safe' variant beside the literal 'paper' one."),
+    variants: bool = typer.Option(True, "--variants/--no-variants", help="Also run EKF-SNPID with only w >= 0 ('ekf-snpid[w>=0]') and the 'safe' variant beside the literal law."),
     workers: int = typer.Option(1, "--workers", help="Processes to run the cells in."),
     json_out: bool = O_JSON,
     out: Optional[Path] = O_OUT,
@@ -400,9 +400,11 @@ def paper_cmd(
     """Rerun the paper's simulation studies in process and print our RMS/MAD beside the published ones.
 
     Every published parameter is used as printed; differences are reported, not tuned away
-    (docs/paper-notes.md explains them).
+    (docs/paper-notes.md explains them). Both readings of the paper's MAD are printed
+    (mean|e| and mean|e - mean(e)|); the trapezoid adds the Fig. 17 diagnostics and a
+    600 s PID run for the windup transient.
     """
-    from snpid.cli.paper import STUDIES, format_study, run_study
+    from snpid.cli.paper import STUDIES, VARIANTS, format_study, run_study
 
     names = [s.strip() for s in scenarios.split(",") if s.strip()]
     unknown = [n for n in names if n not in STUDIES]
@@ -410,7 +412,7 @@ def paper_cmd(
         fail(f"--scenarios: unknown study {unknown[0]!r}; choose from {', '.join(STUDIES)}")
     if seeds < 1:
         fail(f"--seeds must be >= 1, got {seeds}")
-    study = run_study(names, seeds=seeds, variants={"ekf-snpid[safe]": {"variant": "safe"}} if variants else None, workers=max(1, workers))
+    study = run_study(names, seeds=seeds, variants=VARIANTS if variants else None, workers=max(1, workers))
     sys.stderr.write(format_study(study) + "\n")
     if out is not None:
         from snpid.service.results import _clean, write_results
