@@ -188,11 +188,13 @@ def windup(scenario: str = "trapezoid", duration: float = WINDUP_DURATION) -> di
 
     Per controller and axis: ``last_saturated`` (time of the last tick at the
     command limit), ``band`` (max |e| over the last WINDUP_TAIL s: the steady
-    tracking error), ``settled_from`` (|e| stays within WINDUP_TOLERANCE x band
-    from then on), and max |e| at the paper's duration.
+    tracking error) and ``settled_from`` (|e| stays within WINDUP_TOLERANCE x band
+    from then on; NaN while the axis still saturates in the tail).
     """
     from snpid.cli.harness import simulate
 
+    if not duration > 2.0 * WINDUP_TAIL:
+        raise ValueError(f"windup: duration must exceed {2.0 * WINDUP_TAIL:g} s (twice the tail the steady band is taken over), got {duration:g}")
     limit = get_scenario(scenario).u_limit
     out: dict[str, Any] = {"duration": duration, "tail": WINDUP_TAIL, "tolerance": WINDUP_TOLERANCE}
     for controller in ("pid", "pid-aw"):
@@ -206,7 +208,10 @@ def windup(scenario: str = "trapezoid", duration: float = WINDUP_DURATION) -> di
             beyond = [k for k, ek in enumerate(e) if ek > band * WINDUP_TOLERANCE + 1e-12]
             row["last_saturated"][a] = sat[-1] if sat else math.nan
             row["band"][a] = band
-            row["settled_from"][a] = t[beyond[-1] + 1] if beyond and beyond[-1] + 1 < len(t) else (t[0] if not beyond else math.nan)
+            if sat and sat[-1] >= duration - WINDUP_TAIL:  # still saturating in the tail: no steady state yet
+                row["settled_from"][a] = math.nan
+            else:
+                row["settled_from"][a] = t[beyond[-1] + 1] if beyond else t[0]
         out[controller] = row
     return out
 
