@@ -430,13 +430,13 @@ def _format_trapezoid(s: dict[str, Any]) -> list[str]:
                 continue
             kp = d["kp_final"]["x"]["median"]
             ki_end = d["ki_final"]["x"]["median"]
-            lag = ramp["v_needed"] / kp if kp and math.isfinite(kp) and kp > 0 and abs(ki_end) < 1e-2 else math.nan
+            lag = ramp["v_needed"] / kp if kp and math.isfinite(kp) and kp > 0 and ki_end == 0.0 else math.nan
             lines.append(
                 f"  {label:17}{_fmt(d['aw_share']['x']['median'], '.2f'):>17}{_fmt(d['aw_share_small_u']['x']['median'], '.2f'):>17}{_fmt(d['e_s_mean']['x']['median'], '+.3f'):>10}"
                 f"{_fmt(d['ki_min']['x']['median'], '+.3f'):>9}{_fmt(d['ki_max']['x']['median'], '.3f'):>8}{_fmt(kp, '.2f'):>8}{_fmt(d['ki_final']['x']['median'], '.3f'):>8}"
                 f"{_fmt(lag, '.3f'):>10}{_fmt(row['final_abs']['x']['median'], '.3f'):>13}"
             )
-        lines.append("  (shares of all ticks; 'final |x_e|' = mean |x_e| over the last quarter; with KI ~ 0 the neuron is P-only and lags by v/KP)")
+        lines.append("  (shares of all ticks; 'final |x_e|' = mean |x_e| over the last quarter; with KI = 0 the neuron is P-only and lags by v/KP)")
     w = s.get("windup")
     if w:
         lines.append(f"  The windup transient, the same trapezoid run to {w['duration']:g} s (y axis):")
