@@ -221,6 +221,24 @@ def tables_md(values, seeds):
     return "\n".join(lines)
 
 
+def fig17_compact_md(values):
+    """Fig. 17b (against PID-AW) for the two variants that settle, side by side."""
+    labs = [lab for lab in EKF if lab != "ekf-snpid"]
+    head = " | ".join(f"{lab[len('ekf-snpid'):] or lab} {m} {'θ' if a == 'theta' else a}" for lab in labs for m in ("RMS", "MAD") for a in AXES)
+    lines = ["\n### Fig. 17b in brief: eq. (27) % error against PID-AW, the two variants that settle\n", f"| reading | {head} |", "|---|" + "---|" * (6 * len(labs))]
+    for r, v in values:
+        rows = v["trapezoid"]
+        cells = []
+        for lab in labs:
+            flag = "" if rows[lab]["median_over"] == "settled" else "†"
+            for m in ("rms", "mad"):
+                for a in AXES:
+                    pe = percent_error(_med(rows["pid-aw"], m, a), _med(rows[lab], m, a))
+                    cells.append(f"{_pc(pe)}{flag}" if math.isfinite(pe) else "-")
+        lines.append(f"| {r['group']}: {r['name']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def summary_md(values):
     """Per reading: the largest |change| over the published numbers, per controller (Tables 1-2)."""
     base = values[0][1]
@@ -279,6 +297,7 @@ def main(argv=None):
         "",
         check_md(values, args.seeds),
         summary_md(values),
+        fig17_compact_md(values),
         tables_md(values, args.seeds),
         "",
         f"({time.perf_counter() - t0:.0f} s)",
