@@ -392,17 +392,16 @@ def plant_cmd(ctx: typer.Context) -> None:
 def paper_cmd(
     scenarios: str = typer.Option("sinusoid,rose,trapezoid", "--scenarios", help="Comma-separated studies: sinusoid (Table 1), rose (Table 2), trapezoid (Fig. 17), exp-sinusoid, exp-rose (Tables 3-4, re-run in simulation)."),
     seeds: int = typer.Option(10, "--seeds", help="Seeds per adaptive controller (their initial weights are random)."),
-    variants: bool = typer.Option(True, "--variants/--no-variants", help="Also run EKF-SNPID with only w >= 0 ('ekf-snpid[w>=0]') and the 'safe' variant beside the literal law."),
+    variants: bool = typer.Option(True, "--variants/--no-variants", help="Also run EKF-SNPID with only w >= 0 (nonneg_gains) and the 'safe' variant beside the literal law."),
     workers: int = typer.Option(1, "--workers", help="Processes to run the cells in."),
     json_out: bool = O_JSON,
     out: Optional[Path] = O_OUT,
 ) -> None:
     """Rerun the paper's simulation studies in process and print our RMS/MAD beside the published ones.
 
-    Every published parameter is used as printed; differences are reported, not tuned away
-    (docs/paper-notes.md explains them). Both readings of the paper's MAD are printed
-    (mean|e| and mean|e - mean(e)|); the trapezoid adds the Fig. 17 diagnostics and a
-    600 s PID run for the windup transient.
+    Every published parameter is used as printed; differences are reported, not tuned away (docs/paper-notes.md explains them).
+
+    Both readings of the paper's MAD are printed, mean|e| and mean|e - mean(e)|; the second is the one set beside the published value. The trapezoid adds the Fig. 17 diagnostics and a 600 s PID run for the windup transient.
     """
     from snpid.cli.paper import STUDIES, VARIANTS, format_study, run_study
 
