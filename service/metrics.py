@@ -9,11 +9,12 @@ controller believed.
 MAD
 ---
 The paper reports "mean absolute deviation" without a formula. Two readings
-exist: the mean absolute error ``mean(|e|)`` and the mean absolute deviation
-about the mean ``mean(|e - mean(e)|)``. Both are computed (``mad`` and
-``mad_about_mean``). On the paper's reproducible numbers (the PID heading
-errors) the two are indistinguishable, and the median absolute deviation is
-ruled out (``docs/paper-notes.md``); ``mad`` = ``mean(|e|)`` is reported.
+exist: the mean absolute error ``mean(|e|)`` (``mad``) and the mean absolute
+deviation about the mean ``mean(|e - mean(e)|)`` (``mad_about_mean``); both are
+computed. On the PID heading errors the two cannot be told apart; on the
+EKF-SNPID numbers ``mad_about_mean`` fits the published values better, and it is
+what ``snpid paper`` compares (``docs/paper-notes.md``, MAD). The median absolute
+deviation is ruled out.
 """
 
 from __future__ import annotations
