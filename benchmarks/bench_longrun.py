@@ -99,7 +99,7 @@ def node_retention(duration: float) -> dict[str, Any]:
     """Bytes kept alive per tick by the real-time controller node (in this process, tracemalloc) against a plant process."""
     from snpid.cli.common import free_port
     from snpid.cli.launch import Child, plant_argv
-    from snpid.plant_sim.node import PlantOptions
+    from snpid.plant_sim.options import PlantOptions
     from snpid.service.node import ControllerNode
     from snpid.service.options import ControllerOptions
 
@@ -146,7 +146,7 @@ def run(quick: bool = False, log=print, workdir: Path | None = None) -> dict[str
     from snpid.cli.common import free_port
     from snpid.cli.launch import Child, controller_argv, plant_argv
     from snpid.plant_sim.latency import LatencyModel
-    from snpid.plant_sim.node import PlantOptions
+    from snpid.plant_sim.options import PlantOptions
     from snpid.service.options import ControllerOptions
 
     log(f"  long phase: {len(KINDS) * len(RATES)} loop processes + plant + controller for {duration:g} s (concurrently)")

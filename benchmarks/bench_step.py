@@ -23,7 +23,7 @@ import numpy as np
 
 from benchmarks.common import side_by_side
 from snpid.cli.harness import plant_options_for
-from snpid.plant_sim.node import build_plant
+from snpid.plant_sim.options import build_plant
 from snpid.protocol.messages import StepRequest, WheelCommand, decode_odometry, encode
 from snpid.service.controllers import CONTROLLERS, make_axis_controller, make_controllers
 from snpid.service.options import ControllerOptions, build_loop

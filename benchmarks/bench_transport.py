@@ -65,7 +65,7 @@ def added_delay(duration: float, log=print, workdir: Path | None = None) -> dict
     from snpid.cli.common import free_port
     from snpid.cli.launch import Child, plant_argv
     from snpid.plant_sim.latency import LatencyModel
-    from snpid.plant_sim.node import PlantOptions
+    from snpid.plant_sim.options import PlantOptions
     from snpid.protocol import messages as msg
     from snpid.protocol.keys import Keys
     from snpid.protocol.session import SessionConfig
@@ -168,7 +168,7 @@ def lockstep_throughput(duration: float, log=print, workdir: Path | None = None)
     from snpid.cli.common import free_port
     from snpid.cli.harness import simulate
     from snpid.cli.launch import Child, plant_argv, run_networked
-    from snpid.plant_sim.node import PlantOptions
+    from snpid.plant_sim.options import PlantOptions
     from snpid.service.node import ControllerNode
     from snpid.service.options import ControllerOptions
 

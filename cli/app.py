@@ -251,7 +251,7 @@ def run_cmd(
 
     Exit codes: 0 ok, 1 the run failed (the reason is printed and in the results), 2 bad arguments, 130 interrupted.
     """
-    from snpid.plant_sim.node import PlantOptions
+    from snpid.plant_sim.options import PlantOptions
     from snpid.service.options import ControllerOptions
 
     try:

@@ -1,7 +1,7 @@
 """The in-process harness: the controller's loop and the plant's model in one process.
 
 ``simulate`` composes exactly the objects the two processes wrap —
-``snpid.service.options.build_loop`` and ``snpid.plant_sim.node.build_plant`` — and runs
+``snpid.service.options.build_loop`` and ``snpid.plant_sim.options.build_plant`` — and runs
 them on the lockstep schedule of ``snpid.service.lockstep``. It is what
 ``snpid run --mode inprocess``, ``snpid paper`` and ``snpid sweep --engine
 inprocess`` run; a lockstep run over Zenoh gives the same trajectory.
@@ -13,7 +13,7 @@ import time
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
-from snpid.plant_sim.node import PlantOptions, build_plant
+from snpid.plant_sim.options import PlantOptions, build_plant
 from snpid.service.lockstep import run_lockstep
 from snpid.service.loop import ControlLoop
 from snpid.service.options import ControllerOptions, build_loop, loop_results

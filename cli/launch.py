@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from snpid.cli.common import free_port
-from snpid.plant_sim.node import PlantOptions
+from snpid.plant_sim.options import PlantOptions
 from snpid.service.options import ControllerOptions
 from snpid.service.results import build_results, load_results
 

@@ -11,12 +11,15 @@ router, another host or TLS (see README, "Security").
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import zenoh
+if TYPE_CHECKING:  # Zenoh is imported by the functions that need it: the in-process path never loads it
+    import zenoh
 
 LOOPBACK = "127.0.0.1"
+DEFAULT_PORT = 7447  # the plant's Zenoh TCP port unless told otherwise
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,8 +51,10 @@ class SessionConfig:
         listen = () if listen_port is None else (endpoint(listen_port, LOOPBACK),)
         return cls(listen=listen, connect=(endpoint(port, host),), config_file=config_file)
 
-    def to_zenoh(self) -> zenoh.Config:
+    def to_zenoh(self) -> "zenoh.Config":
         """Build the ``zenoh.Config``."""
+        import zenoh
+
         if self.config_file is not None:
             path = Path(self.config_file)
             if not path.is_file():
@@ -79,6 +84,8 @@ def endpoint(port: int, host: str = LOOPBACK) -> str:
     return f"tcp/{host}:{port}"
 
 
-def open_session(config: SessionConfig) -> zenoh.Session:
+def open_session(config: SessionConfig) -> "zenoh.Session":
     """Open a Zenoh session. Close it (``with`` or ``.close()``): an open session can hang exit."""
+    import zenoh
+
     return zenoh.open(config.to_zenoh())

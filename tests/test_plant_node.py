@@ -25,7 +25,8 @@ import pytest
 import zenoh
 
 from conftest import REPO_ROOT
-from snpid.plant_sim.node import build_plant, parse_args
+from snpid.plant_sim.node import parse_args
+from snpid.plant_sim.options import build_plant
 from snpid.protocol import messages as msg
 from snpid.protocol.keys import Keys
 from snpid.protocol.robot import PRESETS, MecanumKinematics, integrate_twist
@@ -415,7 +416,7 @@ def test_bad_arguments_exit_2_with_one_line(subprocess_env) -> None:
 # ----------------------------------------------------------------------------- options (no process)
 def test_options_round_trip_through_argv_exactly() -> None:
     from snpid.plant_sim.latency import LatencyModel
-    from snpid.plant_sim.node import PlantOptions
+    from snpid.plant_sim.options import PlantOptions
 
     opts = PlantOptions(
         robot="bot-2",

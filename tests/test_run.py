@@ -20,7 +20,7 @@ import pytest
 
 from snpid.cli.harness import simulate
 from snpid.plant_sim.latency import LatencyModel
-from snpid.plant_sim.node import PlantOptions
+from snpid.plant_sim.options import PlantOptions
 from snpid.service.options import ControllerOptions
 
 pytestmark = pytest.mark.integration
