@@ -1,1 +1,0 @@
-"""The emulated youBot base: kinematics, driver semantics, network impairment, and its Zenoh shell."""

@@ -1,1 +1,0 @@
-"""The contract between the controller service and the plant: keys, messages, session, robot."""
