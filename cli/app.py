@@ -16,7 +16,12 @@ from typing import Any, Optional
 
 import typer
 
-from snpid.cli.common import CliError, fail, parse_params, probability, seconds
+from snpid.cli.common import CliError, fail, parse_params, seconds
+from snpid.plant_sim.latency import JITTER_DISTS
+from snpid.plant_sim.node import plant_command
+from snpid.plant_sim.options import PLANT_OPTIONS
+from snpid.protocol.options import integer, run_cli, with_options
+from snpid.protocol.session import SESSION_OPTIONS
 
 app = typer.Typer(
     name="snpid",
@@ -37,10 +42,7 @@ class Mode(str, Enum):
     inprocess = "inprocess"
 
 
-class JitterDist(str, Enum):
-    uniform = "uniform"
-    normal = "normal"
-    pareto = "pareto"
+JitterDist = Enum("JitterDist", {d: d for d in JITTER_DISTS}, type=str)  # the plant's own list, for `snpid sweep`
 
 
 class RerunMode(str, Enum):
@@ -49,46 +51,6 @@ class RerunMode(str, Enum):
     connect = "connect"
     serve = "serve"
     off = "off"
-
-
-# --------------------------------------------------------------------------- option helpers
-def latency_models(
-    latency: str,
-    jitter: str,
-    jitter_dist: JitterDist,
-    loss: float,
-    burst_enter: float,
-    burst_exit: float,
-    burst_loss: float,
-    reorder: bool,
-    duplicate: float,
-    cmd_latency: str | None,
-    odom_latency: str | None,
-):
-    """The two directions' LatencyModel from the CLI flags (bare numbers are milliseconds)."""
-    from snpid.plant_sim.latency import LatencyModel, per_direction
-
-    jit = seconds(jitter, "--jitter", bare_unit="ms")
-    probability(loss, "--loss")
-    probability(burst_enter, "--burst-enter")
-    probability(burst_exit, "--burst-exit")
-    probability(burst_loss, "--burst-loss")
-    probability(duplicate, "--duplicate")
-    try:
-        common = LatencyModel(
-            delay=seconds(latency, "--latency", bare_unit="ms"),
-            jitter=jit,
-            jitter_dist=jitter_dist.value,
-            loss=loss,
-            burst_p_enter=burst_enter,
-            burst_p_exit=burst_exit,
-            burst_loss=burst_loss,
-            reorder=reorder,
-            duplicate=duplicate,
-        )
-        return per_direction(common, seconds(cmd_latency, "--cmd-latency", bare_unit="ms"), seconds(odom_latency, "--odom-latency", bare_unit="ms"))
-    except ValueError as exc:
-        raise CliError(str(exc)) from None
 
 
 def _print_metrics_table(results: dict[str, Any]) -> None:
@@ -155,21 +117,20 @@ def controllers_cmd(json_out: bool = typer.Option(False, "--json", help="Print t
 
 # Options shared by `run`, `controller` and `sweep`, declared once.
 A_SCENARIO = typer.Argument(..., help="Scenario name (see `snpid scenarios`) or a CSV file with columns t,x,y,theta.")
-O_CONTROLLER = typer.Option("ekf-snpid", "--controller", "-c", help="ekf-snpid, pid, pid-aw, bp-pidnn or hr-pidnn (see `snpid controllers`).")
-O_SEED = typer.Option(0, "--seed", help="Seeds the adaptive controllers' initial weights and the plant's latency, loss and noise.")
-O_DURATION = typer.Option(None, "--duration", help="Run length (e.g. 40, 40s, 1500ms; bare number = seconds). Default: the scenario's.")
-O_PARAM = typer.Option(None, "--param", "-p", help="Controller parameter KEY=VALUE (JSON value; per axis as {\"x\":..,\"y\":..,\"theta\":..}). Repeatable.")
-O_GEOMETRY = typer.Option(None, "--geometry", help="Robot preset: youbot, paper-sim, paper-exp. Default: the scenario's.")
-O_STALE = typer.Option("0.5s", "--stale-after", help="Odometry older than this is stale: command zero, freeze the controllers.")
+O_CONTROLLER = typer.Option("ekf-snpid", "--controller", "-c", metavar="NAME", help="ekf-snpid, pid, pid-aw, bp-pidnn or hr-pidnn (see `snpid controllers`).")
+O_SEED = typer.Option(0, "--seed", metavar="N", help="Seeds the adaptive controllers' initial weights and the plant's latency, loss and noise.")
+O_DURATION = typer.Option(None, "--duration", metavar="DURATION", help="Run length (e.g. 40, 40s, 1500ms; bare number = seconds). Default: the scenario's.")
+O_PARAM = typer.Option(None, "--param", "-p", metavar="KEY=VALUE", help="Controller parameter KEY=VALUE (JSON value; per axis as {\"x\":..,\"y\":..,\"theta\":..}). Repeatable.")
+O_GEOMETRY = typer.Option(None, "--geometry", metavar="PRESET", help="Robot preset: youbot, paper-sim, paper-exp. Default: the scenario's.")
+O_STALE = typer.Option("0.5s", "--stale-after", metavar="DURATION", help="Odometry older than this is stale: command zero, freeze the controllers.")
 O_PREDICTOR = typer.Option(False, "--predictor/--no-predictor", help="Delay compensation: predict the pose over the measured delay before forming the error.")
-O_RERUN = typer.Option(RerunMode.auto, "--rerun", help="Telemetry to Rerun: auto (viewer if a display, else an .rrd), spawn, connect, serve, off.")
-O_RERUN_URL = typer.Option(None, "--rerun-url", help="Viewer URL for --rerun connect (e.g. rerun+http://127.0.0.1:9876/proxy).")
-O_RRD = typer.Option(None, "--rrd", help="Also save the recording to this .rrd file.")
-O_OUT = typer.Option(None, "--out", "-o", help="Write the results JSON here.")
+O_RERUN = typer.Option(RerunMode.auto, "--rerun", metavar="MODE", help="Telemetry to Rerun: auto (viewer if a display, else an .rrd), spawn, connect, serve, off.")
+O_RERUN_URL = typer.Option(None, "--rerun-url", metavar="URL", help="Viewer URL for --rerun connect (e.g. rerun+http://127.0.0.1:9876/proxy).")
+O_RRD = typer.Option(None, "--rrd", metavar="FILE", help="Also save the recording to this .rrd file.")
+O_OUT = typer.Option(None, "--out", "-o", metavar="FILE", help="Write the results JSON here.")
 O_JSON = typer.Option(False, "--json", help="Print the results JSON (one object) on stdout; everything else goes to stderr.")
-O_ROBOT = typer.Option("youbot", "--robot", help="Robot id: keys live under snpid/<robot>/.")
 O_SERIES = typer.Option(False, "--series", help="Include the tracking samples (time, pose) in the results.")
-O_PREDICT_DELAY = typer.Option(None, "--predict-delay", help="Command delay the predictor assumes (bare number = seconds). Default: the measured median.")
+O_PREDICT_DELAY = typer.Option(None, "--predict-delay", metavar="DURATION", help="Command delay the predictor assumes (bare number = seconds). Default: the measured median.")
 
 
 def _finish(results: dict[str, Any], out: Path | None, json_out: bool, code: int, quiet: bool = False) -> None:
@@ -209,30 +170,20 @@ def controller_options(scenario: str, controller: str, mode: Mode, seed: int, du
     )
 
 
+# `snpid run` starts its own plant, on a free port unless told: the session table's --port with that role
+RUN_SESSION = SESSION_OPTIONS.select("robot", "port").replace("port", default=0, parse=integer("a TCP port or 0", lo=0, hi=65535), help="The plant's Zenoh TCP port on 127.0.0.1 (0: pick a free one).")
+
+
 @app.command("run")
+@with_options(session=RUN_SESSION, plant=PLANT_OPTIONS)
 def run_cmd(
     scenario: str = A_SCENARIO,
     controller: str = O_CONTROLLER,
-    mode: Mode = typer.Option(Mode.realtime, "--mode", "-m", help="realtime: two processes, wall clock. lockstep: two processes, simulated time, reproducible. inprocess: no processes."),
+    mode: Mode = typer.Option(Mode.realtime, "--mode", "-m", metavar="MODE", help="realtime: two processes, wall clock. lockstep: two processes, simulated time, reproducible. inprocess: no processes."),
     seed: int = O_SEED,
     duration: Optional[str] = O_DURATION,
     param: Optional[list[str]] = O_PARAM,
-    latency: str = typer.Option("0", "--latency", help="One-way delay added in each direction (e.g. 50ms; bare number = ms). Round trip = 2x."),
-    jitter: str = typer.Option("0", "--jitter", help="Jitter scale of the delay (bare number = ms)."),
-    jitter_dist: JitterDist = typer.Option(JitterDist.uniform, "--jitter-dist", help="uniform: delay +- jitter; normal: sigma = jitter; pareto: heavy tail with scale jitter."),
-    loss: float = typer.Option(0.0, "--loss", help="Independent loss probability per message, each direction."),
-    burst_enter: float = typer.Option(0.0, "--burst-enter", help="Gilbert-Elliott: probability per message of entering the bad state."),
-    burst_exit: float = typer.Option(1.0, "--burst-exit", help="Gilbert-Elliott: probability per message of leaving the bad state."),
-    burst_loss: float = typer.Option(0.0, "--burst-loss", help="Gilbert-Elliott: loss probability in the bad state."),
-    reorder: bool = typer.Option(False, "--reorder/--fifo", help="Let jitter reorder messages (default: FIFO, a message never overtakes an earlier one)."),
-    duplicate: float = typer.Option(0.0, "--duplicate", help="Probability that a message is delivered twice."),
-    cmd_latency: Optional[str] = typer.Option(None, "--cmd-latency", help="Override --latency for commands (controller -> plant)."),
-    odom_latency: Optional[str] = typer.Option(None, "--odom-latency", help="Override --latency for odometry (plant -> controller)."),
     geometry: Optional[str] = O_GEOMETRY,
-    motor_lag: str = typer.Option("0", "--motor-lag", help="First-order wheel motor time constant (bare number = ms)."),
-    odom_noise: float = typer.Option(0.0, "--odom-noise", help="Odometry noise, standard deviation per sample (m, rad)."),
-    watchdog: str = typer.Option("200ms", "--watchdog", help="Plant command watchdog: no command for this long stops the wheels."),
-    odom_rate: float = typer.Option(20.0, "--odom-rate", help="Plant odometry rate, Hz. In real time the plant's and the controller's clocks are not phase-aligned, so at 20 Hz the newest odometry is up to 50 ms old at a tick."),
     stale_after: str = O_STALE,
     predictor: bool = O_PREDICTOR,
     predict_delay: Optional[str] = O_PREDICT_DELAY,
@@ -242,38 +193,25 @@ def run_cmd(
     out: Optional[Path] = O_OUT,
     json_out: bool = O_JSON,
     series: bool = O_SERIES,
-    port: int = typer.Option(0, "--port", help="Plant's Zenoh TCP port on 127.0.0.1 (0 = pick a free one)."),
-    robot: str = O_ROBOT,
+    *,
+    session: dict[str, Any],
+    plant: dict[str, Any],
 ) -> None:
     """Run one scenario and report RMS/MAD tracking errors, timing and counters.
 
-    In realtime and lockstep modes this starts a plant process and a controller process talking over Zenoh on loopback, forwards Ctrl-C to them, and always cleans them up.
+    In realtime and lockstep modes this starts a plant process and a controller process talking over Zenoh on loopback, forwards Ctrl-C to them, and always cleans them up. The plant and network options are the plant's own (`snpid plant --help`); durations take a unit (50ms, 0.2s), a bare number is milliseconds there.
 
     Exit codes: 0 ok, 1 the run failed (the reason is printed and in the results), 2 bad arguments, 130 interrupted.
     """
-    from snpid.plant_sim.options import PlantOptions
-    from snpid.service.options import ControllerOptions
+    from snpid.plant_sim.options import plant_options
 
+    port = session["port"]
     try:
-        cmd_model, odom_model = latency_models(latency, jitter, jitter_dist, loss, burst_enter, burst_exit, burst_loss, reorder, duplicate, cmd_latency, odom_latency)
-        copts = controller_options(scenario, controller, mode, seed, duration, param, geometry, stale_after, predictor, predict_delay, robot, series, port=port if port else 7447)
-        copts.validate()
-        from snpid.cli.common import check_controller
-
-        check_controller(copts)  # a bad --param is a usage error here, not a traceback in the child
+        copts = controller_options(scenario, controller, mode, seed, duration, param, geometry, stale_after, predictor, predict_delay, session["robot"], series, port=port or SESSION_OPTIONS["port"].default)
+        copts.validate()  # a bad --param is a usage error here, not a traceback in the child
         from snpid.cli.harness import plant_options_for
 
-        popts = plant_options_for(
-            copts,
-            PlantOptions(
-                motor_lag=seconds(motor_lag, "--motor-lag", bare_unit="ms"),
-                odom_noise=odom_noise,
-                watchdog=seconds(watchdog, "--watchdog", bare_unit="ms"),
-                odom_rate=odom_rate,
-                cmd_latency=cmd_model,
-                odom_latency=odom_model,
-            ),
-        )
+        popts = plant_options_for(copts, plant_options(plant))
     except (CliError, ValueError) as exc:
         fail(str(exc))
 
@@ -297,10 +235,11 @@ def run_cmd(
 
 
 @app.command("controller")
+@with_options(session=SESSION_OPTIONS)
 def controller_cmd(
     scenario: str = A_SCENARIO,
     controller: str = O_CONTROLLER,
-    mode: Mode = typer.Option(Mode.realtime, "--mode", "-m", help="realtime (wall clock) or lockstep (the plant owns simulated time)."),
+    mode: Mode = typer.Option(Mode.realtime, "--mode", "-m", metavar="MODE", help="realtime (wall clock) or lockstep (the plant owns simulated time)."),
     seed: int = O_SEED,
     duration: Optional[str] = O_DURATION,
     param: Optional[list[str]] = O_PARAM,
@@ -308,22 +247,19 @@ def controller_cmd(
     stale_after: str = O_STALE,
     predictor: bool = O_PREDICTOR,
     predict_delay: Optional[str] = O_PREDICT_DELAY,
-    port: int = typer.Option(7447, "--port", help="The plant's Zenoh TCP port."),
-    host: str = typer.Option("127.0.0.1", "--host", help="The plant's host (loopback unless you say otherwise)."),
-    listen_port: Optional[int] = typer.Option(None, "--listen-port", help="Also listen on 127.0.0.1:PORT, so tools can reach the controller."),
-    zenoh_config: Optional[Path] = typer.Option(None, "--zenoh-config", help="A Zenoh JSON5 config file that replaces the default session config (router, other host, TLS)."),
-    startup_timeout: str = typer.Option("10s", "--startup-timeout", help="Give up if the plant is not found within this time."),
-    plant_timeout: str = typer.Option("1s", "--plant-timeout", help="No odometry for this long: the plant is lost, stop."),
+    startup_timeout: str = typer.Option("10s", "--startup-timeout", metavar="DURATION", help="Give up if the plant is not found within this time."),
+    plant_timeout: str = typer.Option("1s", "--plant-timeout", metavar="DURATION", help="No odometry for this long: the plant is lost, stop."),
     rerun: RerunMode = O_RERUN,
     rerun_url: Optional[str] = O_RERUN_URL,
     rrd: Optional[Path] = O_RRD,
     out: Optional[Path] = O_OUT,
     json_out: bool = O_JSON,
     series: bool = O_SERIES,
-    robot: str = O_ROBOT,
-    log_level: str = typer.Option("info", "--log-level", help="debug, info, warning or error (to stderr)."),
+    log_level: str = typer.Option("info", "--log-level", metavar="LEVEL", help="debug, info, warning or error (to stderr)."),
     quiet: bool = typer.Option(False, "--quiet", help="Do not print the metrics table (the launcher prints its own)."),
     default_rrd: Optional[Path] = typer.Option(None, "--default-rrd", hidden=True, help="Where --rerun auto saves without a display."),
+    *,
+    session: dict[str, Any],
 ) -> None:
     """Run the controller alone against a plant elsewhere (started with `snpid plant`).
 
@@ -334,7 +270,6 @@ def controller_cmd(
     import logging
 
     from snpid.service.node import ControllerNode, exit_code, install_signal_handlers
-    from snpid.service.options import ControllerOptions
 
     logging.basicConfig(level=getattr(logging, log_level.upper(), logging.INFO), format="%(asctime)s %(name)s %(levelname)s: %(message)s", stream=sys.stderr)
     if mode == Mode.inprocess:
@@ -351,19 +286,16 @@ def controller_cmd(
             stale_after,
             predictor,
             predict_delay,
-            robot,
+            session["robot"],
             series,
-            port=port,
-            host=host,
-            listen_port=listen_port,
-            zenoh_config=str(zenoh_config) if zenoh_config else None,
+            port=session["port"],
+            host=session["host"],
+            listen_port=session["listen_port"],
+            zenoh_config=None if session["zenoh_config"] is None else str(session["zenoh_config"]),
             startup_timeout=seconds(startup_timeout, "--startup-timeout"),  # type: ignore[arg-type]
             plant_timeout=seconds(plant_timeout, "--plant-timeout"),  # type: ignore[arg-type]
-        ).validate()
-        from snpid.cli.common import check_controller
-
-        check_controller(copts)  # --param, --listen-port, --zenoh-config
-    except (CliError, ValueError, FileNotFoundError) as exc:
+        ).validate()  # --param too: a usage error here, not a traceback later
+    except (CliError, ValueError) as exc:
         fail(str(exc))
     telemetry = open_telemetry(rerun, rerun_url, rrd, default_rrd=default_rrd or default_recording(out, scenario, controller), copts=copts)
     node = ControllerNode(copts, on_tick=telemetry.log_tick if telemetry else None, on_event=telemetry.log_event if telemetry else None)
@@ -376,16 +308,8 @@ def controller_cmd(
     _finish(results, out, json_out, exit_code(results), quiet=quiet)
 
 
-@app.command("plant", context_settings={"allow_extra_args": True, "ignore_unknown_options": True, "help_option_names": []})
-def plant_cmd(ctx: typer.Context) -> None:
-    """Run the emulated youBot base alone (`snpid plant --help` for its options).
-
-    Listens on tcp/127.0.0.1:PORT, publishes odometry, takes wheel commands, and
-    applies the injected latency, jitter and loss to both directions.
-    """
-    from snpid.plant_sim.node import main as plant_main
-
-    raise SystemExit(plant_main(list(ctx.args), prog="snpid plant"))
+# `snpid plant` is the plant process's own command (`python -m snpid.plant_sim` runs the same one)
+app.command("plant")(plant_command)
 
 
 @app.command("paper")
@@ -589,24 +513,9 @@ def view_cmd(path: Path = typer.Argument(..., help="A recording saved by --rrd o
 
 def main() -> None:
     """Console entry point. Every usage error, typer's own too, is one line on stderr and exit code 2."""
-    try:
-        rv = app(standalone_mode=False)
-    except CliError as exc:
-        fail(str(exc))
-    except KeyboardInterrupt:
-        print("snpid: interrupted", file=sys.stderr)
-        raise SystemExit(130)
-    except Exception as exc:  # typer's usage errors (bad choice, not a number, unknown option): a box of lines otherwise
-        if getattr(exc, "exit_code", None) != 2 or not hasattr(exc, "format_message"):
-            raise
-        if type(exc).__name__ == "NoArgsIsHelpError":  # bare `snpid`: the help
-            exc.show()  # type: ignore[attr-defined]
-            raise SystemExit(2)
-        ctx = getattr(exc, "ctx", None)
-        hint = f" (see `{ctx.command_path} --help`)" if ctx is not None else ""
-        fail(" ".join(exc.format_message().split()) + hint)  # type: ignore[attr-defined]
-    if isinstance(rv, int) and rv:
-        raise SystemExit(rv)
+    code = run_cli(app, prog="snpid")
+    if code:
+        raise SystemExit(code)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -9,9 +9,10 @@ import sys
 from typing import Any, NoReturn
 
 from snpid.plant_sim.latency import parse_duration
+from snpid.protocol.options import UsageError
 
 
-class CliError(Exception):
+class CliError(UsageError):
     """A bad argument or config value: printed as one line, exit code 2."""
 
 
@@ -46,12 +47,6 @@ def _is_number(raw: str) -> bool:
     return True
 
 
-def probability(value: float, what: str) -> float:
-    if not (0.0 <= value <= 1.0) or math.isnan(value):
-        raise CliError(f"{what} must be a probability in [0, 1], got {value}")
-    return value
-
-
 def parse_params(items: list[str] | None) -> dict[str, Any]:
     """``KEY=VALUE`` pairs; VALUE is JSON (``0.3``, ``[0.1,0.01,0.1]``, ``{"x":1,"y":1,"theta":0.5}``) or a bare string."""
     out: dict[str, Any] = {}
@@ -75,26 +70,3 @@ def free_port(host: str = "127.0.0.1") -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind((host, 0))
         return int(sock.getsockname()[1])
-
-
-def check_zenoh_config(path: Any, what: str = "--zenoh-config") -> None:
-    """A Zenoh JSON5 config file must exist and parse (CliError naming it otherwise)."""
-    if path is None:
-        return
-    from pathlib import Path
-
-    p = Path(path)
-    if not p.is_file():
-        raise CliError(f"{what}: file not found: {str(p)!r}")
-    try:
-        import zenoh
-
-        zenoh.Config.from_file(str(p))
-    except Exception as exc:  # noqa: BLE001 - Zenoh's parse errors are multi-line ZErrors
-        first = " ".join(str(exc).split())[:300]
-        raise CliError(f"{what}: {str(p)!r} is not a valid Zenoh configuration: {first}") from None
-
-
-def check_controller(copts: Any) -> None:
-    """What ``ControllerOptions.validate`` (pure, no Zenoh) leaves to the CLI: the Zenoh config file parses."""
-    check_zenoh_config(copts.zenoh_config)

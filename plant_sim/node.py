@@ -34,12 +34,10 @@ the session is closed, exit code 0.
 
 from __future__ import annotations
 
-import argparse
 import collections
 import dataclasses
 import json
 import logging
-import math
 import os
 import signal
 import sys
@@ -49,12 +47,11 @@ from pathlib import Path
 from typing import Any
 
 from snpid.protocol import messages as msg
-from snpid.protocol.keys import DEFAULT_ROBOT, Keys
-from snpid.protocol.robot import PRESETS
-from snpid.protocol.session import DEFAULT_PORT, LOOPBACK, endpoint
+from snpid.protocol.keys import Keys
+from snpid.protocol.options import UsageError, one_line, run_cli, with_options
+from snpid.protocol.session import endpoint
 
-from .latency import JITTER_DISTS, LatencyModel, parse_duration, per_direction
-from .options import LOG_LEVELS, MODES, PlantOptions, build_plant, parse_impairment
+from .options import PLANT_OPTIONS, PLANT_PROCESS_OPTIONS, PLANT_SESSION_OPTIONS, PlantOptions, build_plant, plant_options
 
 log = logging.getLogger("snpid.plant")
 
@@ -370,196 +367,56 @@ def run_plant(options: PlantOptions, stop_event: threading.Event | None = None) 
 
 
 # ----------------------------------------------------------------------------- command line
-class UsageError(Exception):
-    """A bad command-line value: one line, exit code 2."""
+@with_options(session=PLANT_SESSION_OPTIONS, plant=PLANT_OPTIONS, process=PLANT_PROCESS_OPTIONS)
+def plant_command(*, session: dict[str, Any], plant: dict[str, Any], process: dict[str, Any]) -> None:
+    """Run the emulated youBot base: wheel commands in, odometry out, over Zenoh.
+
+    Listens on tcp/HOST:PORT (loopback by default; --zenoh-config replaces the whole session configuration), takes wheel commands on snpid/ROBOT/base/wheel_cmd with the driver's limits and command watchdog, publishes odometry on snpid/ROBOT/base/odometry, answers the status and reset queries, and injects the network impairment into both directions. In lockstep mode the plant owns simulated time: only sim/step queries advance it.
+
+    Durations take a unit (50ms, 0.2s, 250us); a bare number is milliseconds.
+
+    Exit codes: 0 after SIGINT/SIGTERM, 1 if the Zenoh session cannot be opened, 2 bad arguments.
+    """
+    options = parse_values(session, plant, process)
+    logging.basicConfig(level=options.log_level.upper(), stream=sys.stderr, format="%(asctime)s plant[%(process)d] %(levelname)s %(message)s")
+    raise SystemExit(run_plant(options))
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise UsageError(message)
-
-
-def _duration_arg(flag: str):
-    def parse(text: str) -> float:
-        try:
-            return parse_duration(text)
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-
-    parse.__name__ = flag
-    return parse
-
-
-def _number_arg(what: str, *, lo: float = -math.inf, lo_open: bool = False, hi: float = math.inf, allow_inf: bool = False):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"invalid {what} {text!r}: not a number") from None
-        if math.isnan(value) or (math.isinf(value) and not allow_inf) or value < lo or (lo_open and value == lo) or value > hi:
-            raise argparse.ArgumentTypeError(f"invalid {what} {text!r}: out of range")
-        return value
-
-    parse.__name__ = what
-    return parse
-
-
-def _prob(text: str) -> float:
-    return _number_arg("probability", lo=0.0, hi=1.0)(text)
-
-
-def _port(text: str) -> int:
+def parse_values(session: dict[str, Any], plant: dict[str, Any], process: dict[str, Any]) -> PlantOptions:
+    """The plant command's values as :class:`PlantOptions`; a bad combination is a :class:`UsageError`."""
     try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid port {text!r}: not an integer") from None
-    if not 0 < value < 65536:
-        raise argparse.ArgumentTypeError(f"invalid port {text!r}: must be 1-65535")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid seed {text!r}: not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"invalid seed {text!r}: must be >= 0")
-    return value
-
-
-def _noise(text: str) -> tuple[float, float | None]:
-    parts = text.split(",")
-    if len(parts) > 2:
-        raise argparse.ArgumentTypeError(f"invalid odometry noise {text!r}: expected SIGMA_XY[,SIGMA_THETA]")
-    vals = [_number_arg("odometry noise", lo=0.0)(p) for p in parts]
-    return vals[0], (vals[1] if len(vals) == 2 else None)
-
-
-def build_parser(prog: str = "python -m snpid.plant_sim") -> argparse.ArgumentParser:
-    p = _Parser(
-        prog=prog,
-        description="The emulated youBot base over Zenoh, with injectable latency, jitter and loss. "
-        "Durations take units (50ms, 0.2s, 250us); a bare number is milliseconds.",
-    )
-    p.add_argument("--robot", default=DEFAULT_ROBOT, help="robot id: keys live under snpid/<robot>/ (default %(default)s)")
-    p.add_argument("--port", type=_port, default=DEFAULT_PORT, help="TCP port to listen on (default %(default)s)")
-    p.add_argument("--host", default=LOOPBACK, help="address to listen on (default %(default)s)")
-    p.add_argument("--zenoh-config", type=Path, default=None, help="Zenoh JSON5 config file replacing the loopback default")
-    p.add_argument("--geometry", choices=sorted(PRESETS), default="youbot", help="geometry preset (default %(default)s)")
-    p.add_argument("--wheel-limit", type=_number_arg("wheel limit", lo=0.0, lo_open=True, allow_inf=True), default=None, help="wheel speed limit, rad/s (inf: none; default: the preset's)")
-    p.add_argument("--motor-lag", type=_duration_arg("--motor-lag"), default=0.0, help="first-order motor time constant (default 0: none)")
-    p.add_argument("--odom-noise", type=_noise, default=(0.0, None), help="odometry noise sigma: SIGMA_XY[,SIGMA_THETA] in m[,rad] (default 0)")
-    p.add_argument("--quantize-rpm", action="store_true", help="round wheel setpoints to whole motor rpm, like the driver")
-    p.add_argument("--encoder-ticks", action="store_true", help="read wheel angles in whole encoder ticks")
-    p.add_argument("--watchdog", type=_duration_arg("--watchdog"), default=0.2, help="command timeout; 0 disables it (default 200ms)")
-    p.add_argument("--odom-rate", type=_number_arg("odometry rate", lo=0.0, lo_open=True), default=20.0, help="odometry rate, Hz (default %(default)s)")
-    g = p.add_argument_group("network impairment (both directions unless overridden)")
-    g.add_argument("--latency", type=_duration_arg("--latency"), default=0.0, help="one-way constant delay (default 0)")
-    g.add_argument("--jitter", type=_duration_arg("--jitter"), default=0.0, help="jitter scale (default 0)")
-    g.add_argument("--jitter-dist", choices=JITTER_DISTS, default="uniform", help="uniform: delay +- jitter; normal: sigma = jitter; pareto: heavy tail of scale jitter")
-    g.add_argument("--pareto-shape", type=_number_arg("pareto shape", lo=0.0, lo_open=True), default=3.0, help="tail index of the pareto jitter (default %(default)s)")
-    g.add_argument("--loss", type=_prob, default=0.0, help="independent loss probability per message")
-    g.add_argument("--burst-enter", type=_prob, default=0.0, help="Gilbert-Elliott: P(good -> bad) per message")
-    g.add_argument("--burst-exit", type=_prob, default=0.5, help="Gilbert-Elliott: P(bad -> good) per message (default %(default)s)")
-    g.add_argument("--burst-loss", type=_prob, default=1.0, help="Gilbert-Elliott: loss probability in the bad state (default %(default)s)")
-    g.add_argument("--reorder", action=argparse.BooleanOptionalAction, default=False, help="let jitter reorder messages (default: FIFO)")
-    g.add_argument("--fifo", dest="reorder", action="store_false", help="same as --no-reorder")
-    g.add_argument("--duplicate", type=_prob, default=0.0, help="probability that a message is delivered twice")
-    g.add_argument("--cmd-latency", type=_duration_arg("--cmd-latency"), default=None, help="override the delay of commands (controller -> plant)")
-    g.add_argument("--odom-latency", type=_duration_arg("--odom-latency"), default=None, help="override the delay of odometry (plant -> controller)")
-    g.add_argument("--cmd-impairment", default=None, metavar="SPEC", help="full command-direction model, KEY=VALUE,... (e.g. delay=30ms,jitter=5ms,dist=normal,loss=0.01)")
-    g.add_argument("--odom-impairment", default=None, metavar="SPEC", help="full odometry-direction model, KEY=VALUE,...")
-    p.add_argument("--seed", type=_seed, default=0, help="seed of every random stream (default %(default)s)")
-    p.add_argument("--mode", choices=MODES, default="realtime", help="realtime: wall clock; lockstep: simulated time driven by step queries")
-    p.add_argument("--log-level", choices=LOG_LEVELS, default="info")
-    p.add_argument("--initial-pose", type=_pose, default=(0.0, 0.0, 0.0), metavar="X,Y,THETA", help="where the base and its odometry start, m,m,rad (default 0,0,0)")
-    p.add_argument("--status-out", type=Path, default=None, help="write the final status (JSON, with the raw applied delays) here on exit")
-    return p
-
-
-def _pose(text: str) -> tuple[float, float, float]:
-    parts = text.split(",")
-    try:
-        values = tuple(float(v) for v in parts)
-    except ValueError:
-        values = ()
-    if len(values) != 3 or not all(math.isfinite(v) for v in values):
-        raise argparse.ArgumentTypeError(f"invalid pose {text!r}: expected X,Y,THETA (three finite numbers)")
-    return values  # type: ignore[return-value]
-
-
-def parse_args(argv: list[str] | None = None, prog: str = "python -m snpid.plant_sim") -> PlantOptions:
-    """Command-line flags to validated :class:`PlantOptions`; raises :class:`UsageError`."""
-    ns = build_parser(prog).parse_args(argv)
-    if ns.zenoh_config is not None and not ns.zenoh_config.is_file():
-        raise UsageError(f"--zenoh-config: file not found: {str(ns.zenoh_config)!r}")
-    if ns.zenoh_config is not None:
-        try:
-            import zenoh
-
-            zenoh.Config.from_file(str(ns.zenoh_config))
-        except Exception as exc:  # noqa: BLE001 - Zenoh's parse errors are multi-line: keep one line
-            raise UsageError(f"--zenoh-config: {str(ns.zenoh_config)!r} is not a valid Zenoh configuration: {' '.join(str(exc).split())[:300]}") from None
-    try:
-        common = LatencyModel(
-            delay=ns.latency,
-            jitter=ns.jitter,
-            jitter_dist=ns.jitter_dist,
-            loss=ns.loss,
-            burst_p_enter=ns.burst_enter,
-            burst_p_exit=ns.burst_exit,
-            burst_loss=ns.burst_loss,
-            reorder=ns.reorder,
-            duplicate=ns.duplicate,
-            pareto_shape=ns.pareto_shape,
-        )
-        cmd, odom = per_direction(common, ns.cmd_latency, ns.odom_latency)
-        if ns.cmd_impairment is not None:
-            cmd = _spec("--cmd-impairment", ns.cmd_impairment, cmd)
-        if ns.odom_impairment is not None:
-            odom = _spec("--odom-impairment", ns.odom_impairment, odom)
-        return PlantOptions(
-            robot=ns.robot,
-            port=ns.port,
-            host=ns.host,
-            zenoh_config=ns.zenoh_config,
-            geometry=ns.geometry,
-            wheel_limit=ns.wheel_limit,
-            motor_lag=ns.motor_lag,
-            odom_noise=ns.odom_noise[0],
-            odom_noise_theta=ns.odom_noise[1],
-            initial_pose=ns.initial_pose,
-            quantize_rpm=ns.quantize_rpm,
-            encoder_ticks=ns.encoder_ticks,
-            watchdog=ns.watchdog,
-            odom_rate=ns.odom_rate,
-            cmd_latency=cmd,
-            odom_latency=odom,
-            seed=ns.seed,
-            mode=ns.mode,
-            log_level=ns.log_level,
-            status_out=ns.status_out,
-        )
-    except UsageError:
-        raise
+        return plant_options(plant, **session, **process)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
 
 
-def _spec(flag: str, text: str, base: LatencyModel) -> LatencyModel:
+def _app(prog: str) -> Any:
+    import typer
+
+    app = typer.Typer(name=prog, add_completion=False, pretty_exceptions_enable=False)
+    app.command()(plant_command)
+    return app
+
+
+def parse_args(argv: list[str]) -> PlantOptions:
+    """The options ``python -m snpid.plant_sim ARGV`` would run with (nothing is started); UsageError when bad."""
+    command = _command()
     try:
-        return parse_impairment(text, base)
-    except ValueError as exc:
-        raise UsageError(f"{flag}: {exc}") from None
+        ctx = command.make_context("plant", list(argv))
+    except Exception as exc:  # typer's usage errors
+        if not hasattr(exc, "format_message"):
+            raise
+        raise UsageError(one_line(exc)) from None
+    p = ctx.params
+    return parse_values(*({o.name: p[o.name] for o in table} for table in (PLANT_SESSION_OPTIONS, PLANT_OPTIONS, PLANT_PROCESS_OPTIONS)))
+
+
+def _command() -> Any:
+    import typer
+
+    return typer.main.get_command(_app("plant"))
 
 
 def main(argv: list[str] | None = None, prog: str = "python -m snpid.plant_sim") -> int:
-    """``python -m snpid.plant_sim`` (or ``snpid plant``): parse, configure logging to stderr, run. Exit code 2 on bad arguments."""
-    try:
-        options = parse_args(argv, prog)
-    except UsageError as exc:
-        print(f"plant_sim: error: {exc}", file=sys.stderr)
-        return 2
-    logging.basicConfig(level=options.log_level.upper(), stream=sys.stderr, format="%(asctime)s plant[%(process)d] %(levelname)s %(message)s")
-    return run_plant(options)
+    """``python -m snpid.plant_sim`` (``snpid plant``): one-line usage errors with exit code 2, else run."""
+    return run_cli(_app(prog), prog=prog, args=argv)

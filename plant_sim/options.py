@@ -1,9 +1,26 @@
-"""What a plant process is configured with, and the pure plant model built from it.
+"""What a plant is configured with: the option table, ``PlantOptions``, and the model built from them.
 
-``PlantOptions`` is the one description of a plant: the node (``snpid.plant_sim.node``) and the
-in-process harness (``snpid.cli.harness``) both build their :class:`~snpid.plant_sim.youbot.YoubotPlant`
-through :func:`build_plant`, so a lockstep run over Zenoh and an in-process run start from
-identical objects. No Zenoh here: the in-process path imports this module, never the shell.
+The table
+---------
+Every plant option is one row (field, flag, default, unit, help, parser) of
+:data:`PLANT_OPTIONS` (the model and the network impairment: offered by ``snpid plant`` and
+``snpid run``) or :data:`PLANT_PROCESS_OPTIONS` (what only a plant process is told: geometry,
+initial pose, seed, mode, logging, status file). Both commands are generated from these rows
+(``snpid.protocol.options.with_options``), the :class:`PlantOptions` defaults are the rows'
+defaults, and the impairment rows' defaults are :class:`~snpid.plant_sim.latency.LatencyModel`'s:
+the plant's own semantics, whichever command starts it (``--burst-enter 0.5`` alone drops,
+since a bad state loses every message by default and lasts two messages on average).
+
+:func:`plant_options` turns the flags' values into validated :class:`PlantOptions` (the one
+place a latency model is built from flags); :meth:`PlantOptions.to_argv` writes options back as
+flags that parse to exactly the same options.
+
+The model
+---------
+The node (``snpid.plant_sim.node``) and the in-process harness (``snpid.cli.harness``) both
+build their :class:`~snpid.plant_sim.youbot.YoubotPlant` through :func:`build_plant`, so a
+lockstep run over Zenoh and an in-process run start from identical objects. No Zenoh here: the
+in-process path imports this module, never the shell.
 """
 
 from __future__ import annotations
@@ -12,49 +29,196 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
-from snpid.protocol.keys import DEFAULT_ROBOT, check_robot_id
+from snpid.protocol.keys import check_robot_id
+from snpid.protocol.options import Option, OptionTable, choice, floats, integer, number, probability, text_of
 from snpid.protocol.robot import PRESETS, Geometry, geometry as geometry_preset
-from snpid.protocol.session import DEFAULT_PORT, LOOPBACK, SessionConfig, endpoint
+from snpid.protocol.session import SESSION_OPTIONS, SessionConfig, endpoint
 
-from .latency import LatencyModel, parse_duration
+from .latency import JITTER_DISTS, LatencyModel, parse_duration, per_direction
 from .youbot import YoubotPlant
 
 MODES = ("realtime", "lockstep")
 LOG_LEVELS = ("debug", "info", "warning", "error")
 
 
+# ----------------------------------------------------------------------------- values as text
+def seconds_text(value: float) -> str:
+    """A duration as the flags read it back exactly (``0.05s``)."""
+    return f"{float(value)!r}s"
+
+
+def duration_shown(value: float) -> str:
+    """A duration as ``--help`` shows a default (``200ms``, ``0``); :func:`parse_duration` reads it back exactly."""
+    if value == 0.0:
+        return "0"
+    ms = value * 1e3
+    return f"{ms:g}ms" if ms == round(ms) and value < 1.0 else seconds_text(value)
+
+
+def parse_noise(text: str) -> tuple[float, float | None]:
+    """``SIGMA_XY[,SIGMA_THETA]`` (m[, rad]), each finite and >= 0."""
+    parts = text.split(",")
+    if len(parts) > 2:
+        raise ValueError(f"{text!r} is not SIGMA_XY[,SIGMA_THETA]")
+    sigma = number("a standard deviation", lo=0.0)
+    values = [sigma(p) for p in parts]
+    return values[0], (values[1] if len(values) == 2 else None)
+
+
+def noise_text(value: tuple[float, float | None]) -> str:
+    xy, theta = value
+    return text_of(float(xy)) + ("" if theta is None else "," + text_of(float(theta)))
+
+
+# ----------------------------------------------------------------------------- impairment specs
+_DURATION_FIELDS = ("delay", "jitter")
+_SPEC_ALIASES = {"dist": "jitter_dist", "p_enter": "burst_p_enter", "p_exit": "burst_p_exit", "burst_enter": "burst_p_enter", "burst_exit": "burst_p_exit", "shape": "pareto_shape"}
+_MODEL_FIELDS = tuple(f.name for f in dataclasses.fields(LatencyModel))
+
+
+def impairment_items(text: str) -> dict[str, Any]:
+    """A ``KEY=VALUE,...`` spec as LatencyModel fields: keys are its field names (aliases
+    ``dist``, ``p_enter``, ``p_exit``, ``shape``); ``delay``/``jitter`` take durations (bare
+    number = ms); ``reorder`` true/false. Every value is checked on the default model.
+    Raises ValueError naming the bad item."""
+    items: dict[str, Any] = {}
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        key, sep, raw = item.partition("=")
+        key = _SPEC_ALIASES.get(key.strip(), key.strip())
+        raw = raw.strip()
+        if not sep or key not in _MODEL_FIELDS:
+            raise ValueError(f"invalid impairment item {item!r}: expected KEY=VALUE with KEY one of {', '.join(_MODEL_FIELDS)}")
+        if key in _DURATION_FIELDS:
+            items[key] = parse_duration(raw)
+        elif key == "jitter_dist":
+            items[key] = raw
+        elif key == "reorder":
+            if raw.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                raise ValueError(f"invalid impairment item {item!r}: reorder must be true or false")
+            items[key] = raw.lower() in ("true", "1", "yes")
+        else:
+            try:
+                items[key] = float(raw)
+            except ValueError:
+                raise ValueError(f"invalid impairment item {item!r}: {raw!r} is not a number") from None
+    LatencyModel(**items)  # a value out of range is this spec's error, named here
+    return items
+
+
+def parse_impairment(text: str, base: LatencyModel | None = None) -> LatencyModel:
+    """The model ``base`` (default: no impairment) with a spec's items applied (see :func:`impairment_items`)."""
+    return dataclasses.replace(base or LatencyModel(), **impairment_items(text))
+
+
+def format_impairment(model: LatencyModel | Mapping[str, Any]) -> str:
+    """``delay=0.05s,jitter=...``: every item given (all fields of a model), exact."""
+    items = model.to_dict() if isinstance(model, LatencyModel) else dict(model)
+    parts = []
+    for key, v in items.items():
+        if key in _DURATION_FIELDS:
+            parts.append(f"{key}={seconds_text(v)}")
+        elif isinstance(v, (bool, str)):
+            parts.append(f"{key}={text_of(v)}")
+        else:
+            parts.append(f"{key}={float(v)!r}")
+    return ",".join(parts)
+
+
+# ----------------------------------------------------------------------------- the table
+PLANT_PANEL = "Plant"
+IMPAIRMENT_PANEL = "Network impairment (each direction, unless overridden)"
+PROCESS_PANEL = "Plant process"
+_LM = LatencyModel()  # the impairment flags' defaults are the model's own
+_DURATION = dict(parse=parse_duration, text=seconds_text, show=duration_shown, metavar="DURATION", unit="s")
+_P = dict(parse=probability, metavar="P")
+
+
+def _row(name: str, flag: str, default: Any, help: str, panel: str, **kw: Any) -> Option:
+    return Option(name, flag, default, help, panel=panel, **kw)
+
+
+PLANT_MODEL_OPTIONS = OptionTable(
+    [
+        _row("wheel_limit", "--wheel-limit", None, "Wheel speed limit, rad/s (inf: none). Default: the geometry preset's.", PLANT_PANEL, unit="rad/s", parse=number("a wheel limit", lo=0.0, lo_open=True, allow_inf=True), metavar="RAD/S"),
+        _row("motor_lag", "--motor-lag", 0.0, "First-order time constant of the wheel motors (0: they follow the setpoint at once).", PLANT_PANEL, **_DURATION),
+        _row("odom_noise", "--odom-noise", (0.0, None), "Odometry noise, standard deviation per sample: x and y in m, theta in rad (the same sigma unless SIGMA_THETA is given).", PLANT_PANEL, unit="m, rad", parse=parse_noise, text=noise_text, metavar="SIGMA[,SIGMA_THETA]"),
+        _row("quantize_rpm", "--quantize-rpm", False, "Round wheel setpoints to whole motor rpm, as the youBot driver does.", PLANT_PANEL),
+        _row("encoder_ticks", "--encoder-ticks", False, "Read wheel angles in whole encoder ticks.", PLANT_PANEL),
+        _row("watchdog", "--watchdog", 0.2, "No wheel command for this long stops the wheels (0 disables the watchdog).", PLANT_PANEL, **_DURATION),
+        _row("odom_rate", "--odom-rate", 20.0, "Odometry rate, Hz. In real time the plant's and the controller's clocks are not phase-aligned: at 20 Hz the newest odometry is up to 50 ms old at a tick.", PLANT_PANEL, unit="Hz", parse=number("an odometry rate", lo=0.0, lo_open=True), metavar="HZ"),
+    ]
+)
+
+IMPAIRMENT_OPTIONS = OptionTable(
+    [
+        _row("latency", "--latency", _LM.delay, "One-way delay added to every message (round trip = 2x).", IMPAIRMENT_PANEL, **_DURATION),
+        _row("jitter", "--jitter", _LM.jitter, "Jitter scale of the delay: half-width (uniform), sigma (normal) or tail scale (pareto).", IMPAIRMENT_PANEL, **_DURATION),
+        _row("jitter_dist", "--jitter-dist", _LM.jitter_dist, "Jitter distribution: uniform (delay +- jitter), normal (sigma = jitter) or pareto (a heavy tail above delay, of scale jitter).", IMPAIRMENT_PANEL, parse=choice(JITTER_DISTS), metavar="DIST"),
+        _row("pareto_shape", "--pareto-shape", _LM.pareto_shape, "Tail index of the pareto jitter (> 2 for a finite variance).", IMPAIRMENT_PANEL, parse=number("a pareto shape", lo=0.0, lo_open=True), metavar="SHAPE"),
+        _row("loss", "--loss", _LM.loss, "Independent loss probability of every message.", IMPAIRMENT_PANEL, **_P),
+        _row("burst_enter", "--burst-enter", _LM.burst_p_enter, "Gilbert-Elliott loss bursts: probability per message of entering the bad state (0: no bursts).", IMPAIRMENT_PANEL, **_P),
+        _row("burst_exit", "--burst-exit", _LM.burst_p_exit, "Gilbert-Elliott: probability per message of leaving the bad state (mean burst = 1/P messages).", IMPAIRMENT_PANEL, **_P),
+        _row("burst_loss", "--burst-loss", _LM.burst_loss, "Gilbert-Elliott: loss probability in the bad state.", IMPAIRMENT_PANEL, **_P),
+        _row("reorder", "--reorder/--fifo", _LM.reorder, "Let jitter reorder messages; --fifo: a message never overtakes an earlier one.", IMPAIRMENT_PANEL),
+        _row("duplicate", "--duplicate", _LM.duplicate, "Probability that a message is delivered twice.", IMPAIRMENT_PANEL, **_P),
+        _row("cmd_delay", "--cmd-latency", None, "Override --latency for commands (controller -> plant).", IMPAIRMENT_PANEL, **_DURATION),
+        _row("odom_delay", "--odom-latency", None, "Override --latency for odometry (plant -> controller).", IMPAIRMENT_PANEL, **_DURATION),
+        _row("cmd_impairment", "--cmd-impairment", None, "The command direction's model on top of the flags above, KEY=VALUE,... with KEY a LatencyModel field (e.g. delay=30ms,jitter=5ms,dist=normal,loss=0.01).", IMPAIRMENT_PANEL, parse=impairment_items, text=format_impairment, metavar="SPEC"),
+        _row("odom_impairment", "--odom-impairment", None, "The odometry direction's model on top of the flags above, KEY=VALUE,...", IMPAIRMENT_PANEL, parse=impairment_items, text=format_impairment, metavar="SPEC"),
+    ]
+)
+
+PLANT_OPTIONS = PLANT_MODEL_OPTIONS + IMPAIRMENT_OPTIONS
+
+PLANT_PROCESS_OPTIONS = OptionTable(
+    [
+        _row("geometry", "--geometry", "youbot", "Geometry preset: youbot (the driver's values), paper-sim or paper-exp (the paper's simulation and experiment).", PLANT_PANEL, parse=choice(tuple(PRESETS)), metavar="PRESET"),
+        _row("initial_pose", "--initial-pose", (0.0, 0.0, 0.0), "Where the base and its odometry start, m, m, rad.", PLANT_PANEL, unit="m, m, rad", parse=floats("a pose", 3), metavar="X,Y,THETA"),
+        _row("seed", "--seed", 0, "Seed of every random stream (latency, loss, noise).", PLANT_PANEL, parse=integer("a seed", lo=0), metavar="N"),
+        _row("mode", "--mode", "realtime", "realtime: the wall clock, odometry published at --odom-rate. lockstep: simulated time, advanced only by sim/step queries.", PROCESS_PANEL, parse=choice(MODES), metavar="MODE"),
+        _row("log_level", "--log-level", "info", "What the plant logs to stderr: debug, info, warning or error.", PROCESS_PANEL, parse=choice(LOG_LEVELS), metavar="LEVEL"),
+        _row("status_out", "--status-out", None, "On exit, write the final status here (JSON, with every applied delay).", PROCESS_PANEL, parse=Path, metavar="FILE"),
+    ]
+)
+
+PLANT_SESSION_OPTIONS = SESSION_OPTIONS.select("robot", "port", "host", "zenoh_config")
+
+_DEFAULTS = {**PLANT_OPTIONS.defaults(), **PLANT_PROCESS_OPTIONS.defaults(), **PLANT_SESSION_OPTIONS.defaults()}
+
+
+# ----------------------------------------------------------------------------- the options
 @dataclass(frozen=True)
 class PlantOptions:
     """Everything a plant process is configured with. Validated on construction (ValueError).
 
     Durations are seconds; ``watchdog`` 0 (or None, stored as 0) disables the watchdog;
-    ``odom_noise`` is the sigma of the x/y noise (m) and, unless
-    ``odom_noise_theta`` is given, of theta (rad); ``wheel_limit`` None keeps the
-    preset's limit (``math.inf`` for none).
+    ``odom_noise`` is the sigma of the x/y noise (m) and, unless ``odom_noise_theta`` is given,
+    of theta (rad); ``wheel_limit`` None keeps the preset's limit (``math.inf`` for none).
+    The defaults are the option table's.
     """
 
-    robot: str = DEFAULT_ROBOT
-    port: int = DEFAULT_PORT
-    host: str = LOOPBACK
-    zenoh_config: Path | None = None
-    geometry: str = "youbot"
-    wheel_limit: float | None = None
-    motor_lag: float = 0.0
-    odom_noise: float = 0.0
-    odom_noise_theta: float | None = None
-    quantize_rpm: bool = False
-    encoder_ticks: bool = False
-    watchdog: float | None = 0.2
-    odom_rate: float = 20.0
+    robot: str = _DEFAULTS["robot"]
+    port: int = _DEFAULTS["port"]
+    host: str = _DEFAULTS["host"]
+    zenoh_config: Path | None = _DEFAULTS["zenoh_config"]
+    geometry: str = _DEFAULTS["geometry"]
+    wheel_limit: float | None = _DEFAULTS["wheel_limit"]
+    motor_lag: float = _DEFAULTS["motor_lag"]
+    odom_noise: float = _DEFAULTS["odom_noise"][0]
+    odom_noise_theta: float | None = _DEFAULTS["odom_noise"][1]
+    quantize_rpm: bool = _DEFAULTS["quantize_rpm"]
+    encoder_ticks: bool = _DEFAULTS["encoder_ticks"]
+    watchdog: float | None = _DEFAULTS["watchdog"]
+    odom_rate: float = _DEFAULTS["odom_rate"]
     cmd_latency: LatencyModel = field(default_factory=LatencyModel)
     odom_latency: LatencyModel = field(default_factory=LatencyModel)
-    seed: int = 0
-    mode: str = "realtime"
-    log_level: str = "info"
-    status_out: Path | None = None
-    initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    seed: int = _DEFAULTS["seed"]
+    mode: str = _DEFAULTS["mode"]
+    log_level: str = _DEFAULTS["log_level"]
+    status_out: Path | None = _DEFAULTS["status_out"]
+    initial_pose: tuple[float, float, float] = _DEFAULTS["initial_pose"]
 
     def __post_init__(self) -> None:
         check_robot_id(self.robot)
@@ -83,6 +247,8 @@ class PlantOptions:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if self.log_level not in LOG_LEVELS:
             raise ValueError(f"log level must be one of {', '.join(LOG_LEVELS)}, got {self.log_level!r}")
+        if len(self.initial_pose) != 3 or not all(math.isfinite(v) for v in self.initial_pose):
+            raise ValueError(f"initial pose must be three finite numbers, got {self.initial_pose!r}")
 
     def replace(self, **changes: Any) -> "PlantOptions":
         """A validated copy with some fields changed."""
@@ -111,28 +277,18 @@ class PlantOptions:
             d["wheel_limit"] = "inf"
         return d
 
+    def flag_values(self) -> dict[str, Any]:
+        """These options as the plant command's values: each direction's model as a full spec."""
+        return {
+            **{f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name in _DEFAULTS},
+            "odom_noise": (self.odom_noise, self.odom_noise_theta),
+            "cmd_impairment": self.cmd_latency.to_dict(),
+            "odom_impairment": self.odom_latency.to_dict(),
+        }
+
     def to_argv(self) -> list[str]:
-        """Command-line flags for ``python -m snpid.plant_sim`` that parse back to exactly these options."""
-        argv = ["--robot", self.robot, "--port", str(self.port), "--host", self.host, "--geometry", self.geometry]
-        if self.zenoh_config is not None:
-            argv += ["--zenoh-config", str(self.zenoh_config)]
-        if self.wheel_limit is not None:
-            argv += ["--wheel-limit", repr(float(self.wheel_limit))]
-        argv += ["--motor-lag", _secs(self.motor_lag)]
-        noise = repr(float(self.odom_noise)) + ("" if self.odom_noise_theta is None else "," + repr(float(self.odom_noise_theta)))
-        argv += ["--odom-noise", noise]
-        if self.quantize_rpm:
-            argv.append("--quantize-rpm")
-        if self.encoder_ticks:
-            argv.append("--encoder-ticks")
-        argv += ["--watchdog", _secs(self.watchdog), "--odom-rate", repr(float(self.odom_rate))]
-        argv += ["--cmd-impairment", format_impairment(self.cmd_latency), "--odom-impairment", format_impairment(self.odom_latency)]
-        argv += ["--seed", str(self.seed), "--mode", self.mode, "--log-level", self.log_level]
-        if self.status_out is not None:
-            argv += ["--status-out", str(self.status_out)]
-        if tuple(self.initial_pose) != (0.0, 0.0, 0.0):
-            argv += ["--initial-pose", ",".join(repr(float(v)) for v in self.initial_pose)]
-        return argv
+        """Flags for ``python -m snpid.plant_sim`` (``snpid plant``) that parse back to exactly these options."""
+        return (PLANT_SESSION_OPTIONS + PLANT_OPTIONS + PLANT_PROCESS_OPTIONS).argv(self.flag_values())
 
 
 def _nonneg(name: str, value: Any) -> None:
@@ -140,56 +296,45 @@ def _nonneg(name: str, value: Any) -> None:
         raise ValueError(f"{name.replace('_', ' ')} must be a finite number >= 0, got {value!r}")
 
 
-def _secs(x: float) -> str:
-    return f"{float(x)!r}s"
+def plant_options(values: Mapping[str, Any], **fields: Any) -> PlantOptions:
+    """Validated :class:`PlantOptions` from the values of :data:`PLANT_OPTIONS` (as a command gets them), plus other fields.
 
-
-# ----------------------------------------------------------------------------- impairment specs
-_DURATION_FIELDS = ("delay", "jitter")
-_SPEC_ALIASES = {"dist": "jitter_dist", "p_enter": "burst_p_enter", "p_exit": "burst_p_exit", "burst_enter": "burst_p_enter", "burst_exit": "burst_p_exit", "shape": "pareto_shape"}
-
-
-def format_impairment(model: LatencyModel) -> str:
-    """``delay=0.05s,jitter=...`` — every field, exact (see :func:`parse_impairment`)."""
-    parts = []
-    for f in dataclasses.fields(model):
-        v = getattr(model, f.name)
-        if f.name in _DURATION_FIELDS:
-            parts.append(f"{f.name}={_secs(v)}")
-        elif isinstance(v, bool):
-            parts.append(f"{f.name}={'true' if v else 'false'}")
-        elif isinstance(v, str):
-            parts.append(f"{f.name}={v}")
-        else:
-            parts.append(f"{f.name}={float(v)!r}")
-    return ",".join(parts)
-
-
-def parse_impairment(text: str, base: LatencyModel | None = None) -> LatencyModel:
-    """A ``key=value,...`` latency spec on top of ``base``: keys are LatencyModel fields
-    (aliases ``dist``, ``p_enter``, ``p_exit``, ``shape``); ``delay``/``jitter`` take durations
-    (bare number = ms); ``reorder`` true/false. Raises ValueError naming the bad item."""
-    values = (base or LatencyModel()).to_dict()
-    for item in filter(None, (s.strip() for s in text.split(","))):
-        key, sep, raw = item.partition("=")
-        key = _SPEC_ALIASES.get(key.strip(), key.strip())
-        raw = raw.strip()
-        if not sep or key not in values:
-            raise ValueError(f"invalid impairment item {item!r}: expected KEY=VALUE with KEY one of {', '.join(values)}")
-        if key in _DURATION_FIELDS:
-            values[key] = parse_duration(raw)
-        elif key == "jitter_dist":
-            values[key] = raw
-        elif key == "reorder":
-            if raw.lower() not in ("true", "false", "1", "0", "yes", "no"):
-                raise ValueError(f"invalid impairment item {item!r}: reorder must be true or false")
-            values[key] = raw.lower() in ("true", "1", "yes")
-        else:
-            try:
-                values[key] = float(raw)
-            except ValueError:
-                raise ValueError(f"invalid impairment item {item!r}: {raw!r} is not a number") from None
-    return LatencyModel(**values)
+    The one place the flags become the two directions' latency models: the common flags in
+    both directions, ``--cmd-latency``/``--odom-latency`` overriding each delay, then each
+    direction's ``--*-impairment`` spec on top. Raises ValueError naming the problem.
+    """
+    v = {**PLANT_OPTIONS.defaults(), **values}
+    common = LatencyModel(
+        delay=v["latency"],
+        jitter=v["jitter"],
+        jitter_dist=v["jitter_dist"],
+        loss=v["loss"],
+        burst_p_enter=v["burst_enter"],
+        burst_p_exit=v["burst_exit"],
+        burst_loss=v["burst_loss"],
+        reorder=v["reorder"],
+        duplicate=v["duplicate"],
+        pareto_shape=v["pareto_shape"],
+    )
+    cmd, odom = per_direction(common, v["cmd_delay"], v["odom_delay"])
+    if v["cmd_impairment"]:
+        cmd = dataclasses.replace(cmd, **v["cmd_impairment"])
+    if v["odom_impairment"]:
+        odom = dataclasses.replace(odom, **v["odom_impairment"])
+    noise_xy, noise_theta = v["odom_noise"]
+    return PlantOptions(
+        wheel_limit=v["wheel_limit"],
+        motor_lag=v["motor_lag"],
+        odom_noise=noise_xy,
+        odom_noise_theta=noise_theta,
+        quantize_rpm=v["quantize_rpm"],
+        encoder_ticks=v["encoder_ticks"],
+        watchdog=v["watchdog"],
+        odom_rate=v["odom_rate"],
+        cmd_latency=cmd,
+        odom_latency=odom,
+        **fields,
+    )
 
 
 # ----------------------------------------------------------------------------- the model

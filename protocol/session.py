@@ -6,6 +6,10 @@ plant listens on ``port``; the controller connects to it (and may listen on its
 own port so third-party tools can reach it too). Connect retry starts at 100 ms
 so start order does not matter. A user JSON5 file replaces all of this, for a
 router, another host or TLS (see README, "Security").
+
+:data:`SESSION_OPTIONS` declares the flags that say where a process's session goes
+(``--robot``, ``--port``, ``--host``, ``--zenoh-config``, ``--listen-port``) once, for every
+command that offers them; :func:`check_config_file` is the one check of a ``--zenoh-config`` file.
 """
 
 from __future__ import annotations
@@ -14,6 +18,9 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from snpid.protocol.keys import DEFAULT_ROBOT, check_robot_id
+from snpid.protocol.options import Option, OptionTable, port
 
 if TYPE_CHECKING:  # Zenoh is imported by the functions that need it: the in-process path never loads it
     import zenoh
@@ -89,3 +96,29 @@ def open_session(config: SessionConfig) -> "zenoh.Session":
     import zenoh
 
     return zenoh.open(config.to_zenoh())
+
+
+def check_config_file(path: str | Path) -> Path:
+    """A Zenoh JSON5 configuration file that exists and parses; ValueError (one line, naming it) otherwise."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"file not found: {str(p)!r}")
+    import zenoh
+
+    try:
+        zenoh.Config.from_file(str(p))
+    except Exception as exc:  # noqa: BLE001 - Zenoh's parse errors are multi-line ZErrors: keep one line
+        raise ValueError(f"{str(p)!r} is not a valid Zenoh configuration: {' '.join(str(exc).split())[:300]}") from None
+    return p
+
+
+SESSION_PANEL = "Session (where the Zenoh session goes)"
+SESSION_OPTIONS = OptionTable(
+    [
+        Option("robot", "--robot", DEFAULT_ROBOT, "Robot id: every key lives under snpid/<robot>/.", parse=check_robot_id, metavar="ID", panel=SESSION_PANEL),
+        Option("port", "--port", DEFAULT_PORT, "The plant's Zenoh TCP port: the plant listens on it, a controller connects to it.", parse=port, metavar="PORT", panel=SESSION_PANEL),
+        Option("host", "--host", LOOPBACK, "The plant's address: where the plant listens, where a controller connects (loopback unless you say otherwise).", metavar="ADDR", panel=SESSION_PANEL),
+        Option("zenoh_config", "--zenoh-config", None, "A Zenoh JSON5 configuration file that replaces the loopback default (a router, another host, TLS); checked before anything starts.", parse=check_config_file, metavar="FILE", panel=SESSION_PANEL),
+        Option("listen_port", "--listen-port", None, "A controller also listens on 127.0.0.1:PORT, so tools can reach it.", parse=port, metavar="PORT", panel=SESSION_PANEL),
+    ]
+)

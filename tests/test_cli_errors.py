@@ -39,8 +39,10 @@ def cases(tmp: Path) -> list[tuple[list[str], str]]:
         # the network impairment
         ([*run, "--latency", "-5ms"], "'-5ms'"),
         ([*run, "--jitter", "-1"], "--jitter"),
-        ([*run, "--loss", "1.5"], "--loss must be a probability in [0, 1], got 1.5"),
-        ([*run, "--loss", "nan"], "got nan"),
+        ([*run, "--loss", "1.5"], "'--loss': '1.5' is not a probability in [0, 1]"),
+        ([*run, "--loss", "nan"], "'nan' is not a probability"),
+        ([*run, "--burst-exit", "-0.1"], "'--burst-exit'"),
+        ([*run, "--cmd-impairment", "loss=2"], "'--cmd-impairment'"),
         ([*run, "--duplicate", "2"], "--duplicate"),
         # the controller and its parameters
         ([*run, "--controller", "lqr"], "unknown controller 'lqr'"),
