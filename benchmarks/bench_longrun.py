@@ -97,7 +97,7 @@ def retention_per_tick(ticks: int = 3000) -> dict[str, Any]:
 
 def node_retention(duration: float) -> dict[str, Any]:
     """Bytes kept alive per tick by the real-time controller node (in this process, tracemalloc) against a plant process."""
-    from snpid.cli.common import free_port
+    from snpid.protocol.session import free_port
     from snpid.cli.launch import Child, plant_argv
     from snpid.plant_sim.options import PlantOptions
     from snpid.service.node import ControllerNode
@@ -143,7 +143,7 @@ def run(quick: bool = False, log=print, workdir: Path | None = None) -> dict[str
     env = child_env()
     import psutil
 
-    from snpid.cli.common import free_port
+    from snpid.protocol.session import free_port
     from snpid.cli.launch import Child, controller_argv, plant_argv
     from snpid.plant_sim.latency import LatencyModel
     from snpid.plant_sim.options import PlantOptions

@@ -62,7 +62,7 @@ def _wait(pred, timeout: float) -> bool:
 def added_delay(duration: float, log=print, workdir: Path | None = None) -> dict[str, Any]:
     import zenoh
 
-    from snpid.cli.common import free_port
+    from snpid.protocol.session import free_port
     from snpid.cli.launch import Child, plant_argv
     from snpid.plant_sim.latency import LatencyModel
     from snpid.plant_sim.options import PlantOptions
@@ -165,7 +165,7 @@ def added_delay(duration: float, log=print, workdir: Path | None = None) -> dict
 
 
 def lockstep_throughput(duration: float, log=print, workdir: Path | None = None) -> dict[str, Any]:
-    from snpid.cli.common import free_port
+    from snpid.protocol.session import free_port
     from snpid.cli.harness import simulate
     from snpid.cli.launch import Child, plant_argv, run_networked
     from snpid.plant_sim.options import PlantOptions

@@ -506,9 +506,37 @@ def default_recording(out: Path | None, scenario: str, controller: str) -> Path:
 @app.command("view")
 def view_cmd(path: Path = typer.Argument(..., help="A recording saved by --rrd or --rerun auto.")) -> None:
     """Open a saved .rrd recording in the Rerun viewer (needs a display; otherwise prints how to open it elsewhere)."""
-    from snpid.service.telemetry import open_viewer
+    from snpid.cli.viewer import open_viewer
 
     raise SystemExit(open_viewer(path))
+
+
+@app.command("screenshot")
+def screenshot_cmd(
+    rrd: Path = typer.Argument(..., help="A recording saved by --rrd or --rerun auto."),
+    png: Path = typer.Argument(..., help="Where to write the PNG."),
+    size: str = typer.Option("1600x1000", "--size", metavar="WxH", help="Window size of the viewer, pixels."),
+    tab: Optional[str] = typer.Option(None, "--tab", metavar="TAB", help="The dashboard tab to show: Tracking, Commands, Wheels, Gains or Timing. Default: the recording's own layout."),
+) -> None:
+    """Screenshot a recording's dashboard with the real Rerun viewer (under Xvfb when there is no display).
+
+    Needs a display, or `xvfb-run` with a software Vulkan driver (apt-get install xvfb mesa-vulkan-drivers). To make a recording to look at: `snpid run sinusoid --mode inprocess --rerun off --rrd run.rrd`.
+    """
+    from snpid.cli.viewer import screenshot
+    from snpid.service.telemetry import TABS
+
+    try:
+        w, h = (int(v) for v in size.lower().split("x"))
+    except ValueError:
+        fail(f"--size: expected WIDTHxHEIGHT in pixels, got {size!r}")
+    if tab is not None and tab.lower() not in [t.lower() for t in TABS]:
+        fail(f"--tab: {tab!r} is not one of {', '.join(TABS)}")
+    if not rrd.is_file():
+        fail(f"no such recording: {rrd}")
+    try:
+        print(screenshot(rrd, png, size=(w, h), tab=tab))
+    except RuntimeError as exc:
+        fail(str(exc).splitlines()[0], code=1)
 
 
 def main() -> None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import socket
 import sys
 from typing import Any, NoReturn
 
@@ -63,10 +62,3 @@ def parse_params(items: list[str] | None) -> dict[str, Any]:
             value = raw
         out[key] = value
     return out
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port that was free a moment ago (bind to 0 and read it back)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind((host, 0))
-        return int(sock.getsockname()[1])

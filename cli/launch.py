@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from snpid.cli.common import free_port
+from snpid.protocol.session import free_port
 from snpid.plant_sim.options import PlantOptions
 from snpid.service.options import ControllerOptions
 from snpid.service.results import build_results, load_results

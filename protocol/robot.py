@@ -35,6 +35,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 WHEEL_ORDER: tuple[str, str, str, str] = ("front_left", "front_right", "back_left", "back_right")
+AXES: tuple[str, str, str] = ("x", "y", "theta")  # the pose's and every per-axis quantity's order
 
 # The youBot base's top speed is about 0.8 m/s (KUKA's data sheet); as a wheel
 # angular velocity with r = 0.0475 m that is 16.84 rad/s.
@@ -194,6 +195,6 @@ def integrate_twist(x: float, y: float, theta: float, vx: float, vy: float, omeg
     )
 
 
-def wrap_angle(angle: float) -> float:
-    """Wrap an angle to [-pi, pi)."""
+def wrap_angle(angle):  # float -> float, ndarray -> ndarray
+    """Wrap an angle (a float or a numpy array of them) to [-pi, pi)."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi

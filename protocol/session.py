@@ -15,6 +15,7 @@ command that offers them; :func:`check_config_file` is the one check of a ``--ze
 from __future__ import annotations
 
 import json
+import socket
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -89,6 +90,13 @@ def endpoint(port: int, host: str = LOOPBACK) -> str:
     if not isinstance(port, int) or not (0 < port < 65536):
         raise ValueError(f"invalid port {port!r}: must be 1-65535")
     return f"tcp/{host}:{port}"
+
+
+def free_port(host: str = LOOPBACK) -> int:
+    """A TCP port that was free on ``host`` a moment ago (bind to 0 and read it back)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
 
 
 def open_session(config: SessionConfig) -> "zenoh.Session":

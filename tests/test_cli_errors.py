@@ -70,6 +70,10 @@ def cases(tmp: Path) -> list[tuple[list[str], str]]:
         (["plant", "--zenoh-config", str(tmp / "bad.json5")], "bad.json5"),
         (["plant", "--cmd-impairment", "foo=1"], "'foo=1'"),
         (["plant", "--initial-pose", "1,2"], "'1,2'"),
+        # the recording tools
+        (["view", str(tmp / "absent.rrd")], "absent.rrd"),
+        (["screenshot", str(tmp / "absent.rrd"), str(tmp / "out.png")], "absent.rrd"),
+        (["screenshot", str(tmp / "absent.rrd"), str(tmp / "out.png"), "--size", "big"], "'big'"),
     ]
 
 

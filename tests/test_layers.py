@@ -60,7 +60,6 @@ def _sources(layer: str) -> list[Path]:
     return sorted((REPO_ROOT / layer).rglob("*.py"))
 
 
-@pytest.mark.xfail(strict=True, reason="service/telemetry.py imports snpid.cli.harness (its demo tool); the telemetry package fixes it")
 def test_arrows_point_down() -> None:
     wrong = []
     for layer in LAYERS:

@@ -72,6 +72,6 @@ def test_the_wheel_installs_everything_under_snpid(tmp_path: Path) -> None:
     names = zipfile.ZipFile(wheel).namelist()
     outside = [n for n in names if not n.startswith(("snpid/", "snpid-"))]
     assert not outside, outside
-    for required in ("snpid/__init__.py", "snpid/py.typed", "snpid/cli/app.py", "snpid/service/controllers/ekf_snpid.py", "snpid/plant_sim/node.py", "snpid/protocol/messages.py"):
+    for required in ("snpid/__init__.py", "snpid/py.typed", "snpid/cli/app.py", "snpid/service/controllers/ekf_snpid.py", "snpid/service/telemetry/recorder.py", "snpid/plant_sim/node.py", "snpid/protocol/messages.py"):
         assert required in names
     assert not any(n.startswith(("snpid/tests/", "snpid/benchmarks/", "snpid/docs/")) for n in names)

@@ -20,13 +20,13 @@ from pathlib import Path
 
 import pytest
 
+from snpid.cli.viewer import open_viewer
 from snpid.service.records import TickRecord
 from snpid.service.telemetry import (
     RunMeta,
     Telemetry,
     TelemetryOptions,
     display_available,
-    open_viewer,
     rerun_executable,
     resolve_sink,
     tick_rows,

@@ -1,0 +1,64 @@
+"""Telemetry to Rerun: watch the three axis controllers learn, live or from a file.
+
+A package by job: ``rows`` (a tick as rows, pure), ``blueprint`` (the dashboard), ``sinks``
+(options, display probe, where the recording goes), ``recorder`` (the thread that owns the
+recording), ``meta`` (what is known before a run). Viewing, screenshots and the command line
+are the bench's (``snpid.cli.viewer``, ``snpid view``, ``snpid screenshot``).
+
+The control loop talks to one :class:`Telemetry` object::
+
+    tele = Telemetry(TelemetryOptions(mode="auto", default_rrd=results_dir / "run.rrd"))
+    sink = tele.start(RunMeta(scenario="circle", controller="ekf-snpid", u_limits=(0.5, 0.5, 1.0)))
+    for ...:                       # 20 Hz
+        tele.log_tick(record)      # ~1 µs: a put on an unbounded C queue, bounded by a counter
+    tele.log_event("warn", "watchdog: no odometry for 0.25 s")
+    summary = tele.close()         # flushes, closes the .rrd (safe twice, safe from a signal handler)
+
+Design
+------
+* Nothing Rerun-related runs on the caller's thread. ``log_tick``/``log_event``/
+  ``log_batch``/``log_plot`` put a message on a :class:`queue.SimpleQueue` (implemented
+  in C, reentrant: safe from a signal handler, which a ``queue.Queue`` is not); one
+  telemetry thread owns the :class:`rerun.RecordingStream`, opens the sinks (spawning a
+  viewer can take seconds) and logs. ``log_tick`` drops (and counts) a record when more
+  than ``queue_size`` messages are pending; the drop count is logged as an event and as
+  ``timing/telemetry_dropped`` and returned by :meth:`Telemetry.close`.
+* Each tick becomes a list of ``(entity, kind, payload)`` rows (:func:`tick_rows`). The
+  streaming path logs them with ``rr.log`` (about 30-50 µs per entity); when the thread
+  has fallen behind (``column_threshold`` ticks pending) and for :meth:`Telemetry.log_batch`
+  (lockstep runs, sweeps) the same rows are grouped per entity and sent with
+  ``rr.send_columns`` (a fixed ~100-200 µs per entity whatever the number of rows). Both
+  paths therefore produce the same entities and one row per tick.
+* Timelines: ``step`` (sequence), ``sim_time`` (duration, ``TickRecord.t``) and, when
+  ``TickRecord.wall`` is set, ``wall_time`` (timestamp; the monotonic ``wall`` mapped to
+  the epoch with one offset taken at start). Rerun's automatic ``log_time``/``log_tick``
+  timelines are disabled.
+
+Entity paths are listed in ``docs/telemetry.md``.
+"""
+
+from __future__ import annotations
+
+from snpid.service.telemetry.blueprint import TABS, default_blueprint
+from snpid.service.telemetry.meta import RunMeta
+from snpid.service.telemetry.recorder import Telemetry, TelemetrySummary
+from snpid.service.telemetry.rows import WHEEL_SHORT, Row, tick_rows
+from snpid.service.telemetry.sinks import DEFAULT_GRPC_URL, MODES, RerunSink, TelemetryOptions, display_available, rerun_executable, resolve_sink
+
+__all__ = [
+    "DEFAULT_GRPC_URL",
+    "MODES",
+    "TABS",
+    "WHEEL_SHORT",
+    "RerunSink",
+    "Row",
+    "RunMeta",
+    "Telemetry",
+    "TelemetryOptions",
+    "TelemetrySummary",
+    "default_blueprint",
+    "display_available",
+    "rerun_executable",
+    "resolve_sink",
+    "tick_rows",
+]

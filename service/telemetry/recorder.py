@@ -1,0 +1,493 @@
+"""The recorder: one thread owns the Rerun recording; the control loop only puts on a queue.
+
+``log_tick``/``log_event``/``log_batch``/``log_plot`` put a message on a
+:class:`queue.SimpleQueue` (implemented in C, reentrant: safe from a signal handler, which a
+``queue.Queue`` is not); the telemetry thread opens the sinks (spawning a viewer can take
+seconds) and logs, row by row while it keeps up and column-wise (``rr.send_columns``) when it has
+fallen behind or for a batch. See the package docstring for the design.
+"""
+
+from __future__ import annotations
+
+import atexit
+import math
+import queue
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from snpid.protocol.session import free_port
+from snpid.service.records import TickRecord
+from snpid.service.telemetry.blueprint import default_blueprint
+from snpid.service.telemetry.meta import RunMeta
+from snpid.service.telemetry.rows import LIMIT_COLOR, REF_COLOR, WHEEL_COLORS, RowBuilder, safe_name, series_style
+from snpid.service.telemetry.sinks import DEFAULT_GRPC_URL, RerunSink, TelemetryOptions, default_rrd, grpc_reachable, rerun_executable, resolve_sink
+
+
+@dataclass(slots=True)
+class TelemetrySummary:
+    """What :meth:`Telemetry.close` reports."""
+
+    ticks_logged: int = 0
+    ticks_dropped: int = 0
+    events: int = 0
+    batches: int = 0
+    rrd: Path | None = None
+    stream: str | None = None
+    url: str | None = None
+    errors: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    def describe(self) -> str:
+        s = f"telemetry: {self.ticks_logged} ticks logged, {self.ticks_dropped} dropped, {self.events} events"
+        if self.rrd is not None:
+            s += f"; recording {self.rrd} (open with `snpid view {self.rrd}`)"
+        for n in self.notes:
+            s += f"\ntelemetry: note: {n}"
+        for e in self.errors:
+            s += f"\ntelemetry: error: {e}"
+        return s
+
+
+_STOP = object()
+_LEVELS = {
+    "critical": "CRITICAL", "fatal": "CRITICAL", "error": "ERROR", "err": "ERROR",
+    "warn": "WARN", "warning": "WARN", "info": "INFO", "debug": "DEBUG", "trace": "TRACE",
+}
+
+
+class Telemetry:
+    """The control loop's handle on telemetry. All methods are cheap and never block on Rerun.
+
+    Call :meth:`start` once, then :meth:`log_tick` per tick (or :meth:`log_batch`),
+    :meth:`log_event` for events, and :meth:`close` at the end (idempotent; also run at
+    interpreter exit). Not started or mode off without ``rrd``: every call is a no-op.
+    """
+
+    def __init__(self, options: TelemetryOptions | None = None) -> None:
+        self.options = options or TelemetryOptions(mode="off")
+        self.sink: RerunSink | None = None
+        self.meta: RunMeta | None = None
+        self._active = False
+        self._q: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._cap = self.options.queue_size
+        self._thread: threading.Thread | None = None
+        self._closing = False
+        self._summary: TelemetrySummary | None = None
+        self.dropped = 0
+        self._stats = TelemetrySummary()
+        self._rec: Any = None
+        self._wall_offset = time.time() - time.monotonic()
+        self._last_index: tuple[int, float, float | None] = (0, 0.0, None)
+        self._ready = threading.Event()
+
+    # ---- lifecycle -----------------------------------------------------------------
+    def start(self, meta: RunMeta | Mapping[str, Any] | None = None, env: Mapping[str, str] | None = None) -> RerunSink:
+        """Resolve the sinks and start the telemetry thread; returns where data goes.
+
+        Returns immediately: opening the sinks (spawning a viewer) happens on the thread.
+        """
+        if self.sink is not None:
+            return self.sink
+        self.meta = RunMeta.coerce(meta)
+        self.sink = resolve_sink(self.options, env)
+        if self.sink.stream == "connect" and not grpc_reachable(self.sink.url or DEFAULT_GRPC_URL, self.options.connect_timeout):
+            self.sink.notes.append(f"nothing listens at {self.sink.url}: not streaming, saving a file instead")
+            self.sink.stream = None
+            if self.sink.rrd is None:
+                self.sink.rrd = default_rrd(self.options)
+        if self.sink.stream in ("spawn", "serve") and self.sink.port is None:
+            self.sink.port = free_port()
+        if self.sink.stream == "spawn":
+            self.sink.url = f"rerun+http://127.0.0.1:{self.sink.port}/proxy"
+        elif self.sink.stream == "serve":
+            host = "127.0.0.1" if self.options.bind in ("0.0.0.0", "::", "") else self.options.bind
+            self.sink.url = f"rerun+http://{host}:{self.sink.port}/proxy"
+        if self.sink.rrd is not None:
+            self.sink.rrd.parent.mkdir(parents=True, exist_ok=True)
+        if not self.sink.enabled:
+            return self.sink
+        self._active = True
+        self._thread = threading.Thread(target=self._run, name="snpid-telemetry", daemon=True)
+        self._thread.start()
+        atexit.register(self.close)
+        if self.options.announce:
+            print(self.sink.describe(), file=sys.stderr)
+        return self.sink
+
+    def wait_ready(self, timeout: float | None = None) -> bool:
+        """Block until the sinks are open (the thread has spawned/connected); for tests/tools."""
+        return self._ready.wait(timeout) if self._active else True
+
+    def close(self, timeout: float | None = None) -> TelemetrySummary:
+        """Flush everything and close the recording (the .rrd gets its footer).
+
+        Idempotent. Safe from a signal handler: it only puts on a reentrant queue and
+        joins the thread. Waits at most ``timeout`` (default ``close_timeout``) seconds.
+        """
+        if self._summary is not None and (self._thread is None or not self._thread.is_alive()):
+            return self._summary
+        if not self._active:
+            self._summary = TelemetrySummary(stream=None, notes=list(self.sink.notes) if self.sink else [])
+            return self._summary
+        if not self._closing:
+            self._closing = True
+            self._q.put(_STOP)
+        th = self._thread
+        if th is not None and th is not threading.current_thread():
+            th.join(self.options.close_timeout if timeout is None else timeout)
+        st = self._stats
+        summary = TelemetrySummary(
+            ticks_logged=st.ticks_logged,
+            ticks_dropped=self.dropped,
+            events=st.events,
+            batches=st.batches,
+            rrd=self.sink.rrd if self.sink else None,
+            stream=self.sink.stream if self.sink else None,
+            url=self.sink.url if self.sink else None,
+            errors=list(st.errors),
+            notes=list(self.sink.notes) if self.sink else [],
+        )
+        if th is not None and th.is_alive():
+            summary.errors.append("telemetry thread still busy after the close timeout: the recording may be incomplete")
+        else:
+            try:
+                atexit.unregister(self.close)
+            except Exception:  # pragma: no cover
+                pass
+        self._summary = summary
+        return summary
+
+    def __enter__(self) -> "Telemetry":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---- the control loop's calls ---------------------------------------------------
+    def log_tick(self, record: TickRecord) -> None:
+        """Queue one tick (non-blocking, ~1 µs). Dropped and counted when the queue is full."""
+        if not self._active or self._closing:
+            return
+        if self._q.qsize() >= self._cap:
+            self.dropped += 1
+            return
+        self._q.put(record)
+
+    def log_event(self, level: str, text: str, t: float | None = None) -> None:
+        """Queue a text event (never dropped). ``t``: control time; default the last tick's."""
+        if not self._active or self._closing:
+            return
+        self._q.put(("event", level, str(text), t, time.time()))
+
+    def log_batch(self, records: Sequence[TickRecord]) -> None:
+        """Queue many ticks at once, sent column-wise with ``rr.send_columns`` (never dropped)."""
+        if not self._active or self._closing or not records:
+            return
+        self._q.put(("batch", list(records)))
+
+    def log_plot(self, name: str, image: bytes | str | Path, *, t: float | None = None, media_type: str | None = None) -> None:
+        """Log a figure (PNG/JPEG bytes or a path) as ``plots/<name>``; static unless ``t`` is given."""
+        if not self._active or self._closing:
+            return
+        if isinstance(image, (str, Path)):
+            data = Path(image).read_bytes()
+            media_type = media_type or ("image/jpeg" if str(image).lower().endswith((".jpg", ".jpeg")) else "image/png")
+        else:
+            data = bytes(image)
+        self._q.put(("plot", safe_name(name), data, media_type or "image/png", t))
+
+    # ---- the telemetry thread -------------------------------------------------------
+    def _run(self) -> None:
+        import rerun as rr
+
+        st = self._stats
+        try:
+            self._open(rr)
+        except Exception as exc:  # keep draining so callers never notice
+            st.errors.append(f"opening the recording failed: {exc!r}")
+            self._rec = None
+        finally:
+            self._ready.set()
+        builder = RowBuilder(self.meta or RunMeta(), self.options.wheel_arrow_scale)
+        styled: set[str] = set()
+        reported_drops = 0
+        last_drop_report = 0.0
+        pending: Any = None
+        buf: list[TickRecord] = []
+        group = max(1, int(self.options.group_ticks))
+
+        def flush_ticks() -> None:
+            if not buf:
+                return
+            try:
+                if self._rec is not None:
+                    if len(buf) >= self.options.column_threshold:
+                        self._send_columns(rr, builder, buf, styled)
+                    else:
+                        for tk in buf:
+                            self._log_rows(rr, builder, tk, styled)
+                    st.ticks_logged += len(buf)
+            except Exception as exc:
+                if len(st.errors) < 20:
+                    st.errors.append(f"logging failed: {exc!r}")
+            buf.clear()
+
+        while True:
+            if pending is not None:
+                msg, pending = pending, None
+            else:
+                try:
+                    msg = self._q.get(timeout=0.25) if buf else self._q.get()
+                except queue.Empty:  # a held group waited long enough: log it
+                    flush_ticks()
+                    continue
+            if isinstance(msg, TickRecord):
+                buf.append(msg)
+                # take whatever else is pending (catch up column-wise when behind)
+                while self._q.qsize() > 0 and len(buf) < 4096:
+                    nxt = self._q.get_nowait()
+                    if isinstance(nxt, TickRecord):
+                        buf.append(nxt)
+                    else:
+                        pending = nxt
+                        break
+                if len(buf) >= group or pending is not None:
+                    flush_ticks()
+            else:
+                flush_ticks()  # keep the order of ticks and other messages
+                if msg is _STOP:
+                    break
+                try:
+                    if msg[0] == "batch":
+                        if self._rec is not None:
+                            self._send_columns(rr, builder, msg[1], styled)
+                            st.ticks_logged += len(msg[1])
+                            st.batches += 1
+                    elif msg[0] == "event":
+                        _, level, text, t, wall = msg
+                        if self._rec is not None:
+                            self._log_event(rr, level, text, t, wall)
+                            st.events += 1
+                    elif msg[0] == "plot":
+                        _, name, data, media_type, t = msg
+                        if self._rec is not None:
+                            self._set_index(self._last_index[0], self._last_index[1] if t is None else t, None)
+                            self._rec.log(f"plots/{name}", rr.EncodedImage(contents=data, media_type=media_type), static=t is None)
+                except Exception as exc:
+                    if len(st.errors) < 20:
+                        st.errors.append(f"logging failed: {exc!r}")
+            # drops: say so, at most once a second
+            d = self.dropped
+            now = time.monotonic()
+            if d != reported_drops and now - last_drop_report > 1.0 and self._rec is not None:
+                try:
+                    self._report_drops(rr, d)
+                except Exception as exc:  # pragma: no cover
+                    st.errors.append(f"logging failed: {exc!r}")
+                reported_drops, last_drop_report = d, now
+        # closing: final drop report, flush, footer
+        if self._rec is not None:
+            try:
+                d = self.dropped
+                if d != reported_drops:
+                    self._report_drops(rr, d)
+                text = f"telemetry closed: {st.ticks_logged} ticks logged, {d} dropped"
+                self._log_event(rr, "WARN" if d else "INFO", text, None, time.time())
+                st.events += 1
+                self._rec.flush(timeout_sec=10.0)
+            except Exception as exc:
+                st.errors.append(f"flush failed: {exc!r}")
+            try:
+                self._rec.disconnect()
+            except Exception as exc:  # pragma: no cover
+                st.errors.append(f"closing the recording failed: {exc!r}")
+
+    def _open(self, rr: Any) -> None:
+        opts, sink, meta = self.options, self.sink, self.meta or RunMeta()
+        assert sink is not None
+        rec = rr.RecordingStream(opts.application_id, recording_id=opts.recording_id)
+        rec.set_log_time_enabled(False)
+        rec.set_log_tick_enabled(False)
+        sinks: list[Any] = []
+        if sink.stream == "spawn":
+            kwargs = dict(port=int(sink.port or 9876), hide_welcome_screen=True, executable_path=rerun_executable())
+            try:
+                try:  # the private helper returns the viewer's pid; rr.spawn does the same but drops it
+                    from rerun._spawn import _spawn_viewer
+                except ImportError:  # pragma: no cover
+                    rr.spawn(connect=False, recording=rec, **kwargs)
+                else:
+                    sink.viewer_pid = _spawn_viewer(**kwargs)  # type: ignore[arg-type]
+                sinks.append(rr.GrpcSink(sink.url))
+            except Exception as exc:  # no viewer: keep the data in a file
+                sink.notes.append(f"spawning the viewer failed ({exc}); saving a file instead")
+                sink.stream = None
+                if sink.rrd is None:
+                    sink.rrd = default_rrd(opts)
+                    sink.rrd.parent.mkdir(parents=True, exist_ok=True)
+        elif sink.stream == "connect":
+            sinks.append(rr.GrpcSink(sink.url))
+        elif sink.stream == "serve":
+            sinks.append(rr.GrpcServerSink(bind_ip=opts.bind, port=int(sink.port or 9876)))
+        if sink.rrd is not None:
+            sinks.append(rr.FileSink(str(sink.rrd)))
+        bp = None
+        if opts.blueprint:
+            try:
+                bp = default_blueprint(meta)
+            except Exception as exc:  # a broken layout must not cost the data
+                self._stats.errors.append(f"building the blueprint failed: {exc!r}")
+        rec.set_sinks(*sinks, default_blueprint=bp)
+        self._rec = rec
+        name = opts.recording_name or " ".join(p for p in (meta.scenario, meta.controller) if p) or "snpid run"
+        rec.send_recording_name(name)
+        self._log_meta(rr, meta)
+
+    def _log_meta(self, rr: Any, meta: RunMeta) -> None:
+        rec = self._rec
+        limits = meta.axis_limits()
+        props = {
+            "scenario": meta.scenario,
+            "controller": meta.controller,
+            "u_limit_x": limits[0] if limits[0] is not None else math.nan,
+            "u_limit_y": limits[1] if limits[1] is not None else math.nan,
+            "u_limit_theta": limits[2] if limits[2] is not None else math.nan,
+            "wheel_limit": float(meta.wheel_limit),
+            "half_length": meta.half_length,
+            "half_width": meta.half_width,
+            "wheel_radius": meta.wheel_radius,
+        }
+        if meta.dt is not None:
+            props["dt"] = float(meta.dt)
+        rec.send_property("snpid", rr.AnyValues(**props))
+        lines = [f"# {meta.scenario or 'snpid run'} — {meta.controller or '?'}", ""]
+        lines += [f"- **{k}**: {v}" for k, v in props.items() if k not in ("scenario", "controller")]
+        lines += [f"- **{k}**: {v}" for k, v in meta.extra.items()]
+        rec.log("run", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)
+        # Rerun's 2D views have y down (image convention): mirror the world so y points up.
+        rec.log("world", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
+        path = meta.path_xy()
+        if path is not None:
+            rec.log("world/reference/path", rr.LineStrips2D([path], colors=[REF_COLOR], radii=[0.006]), static=True)
+        rec.log("world/reference/point", rr.Points2D.from_fields(colors=[REF_COLOR], radii=[0.025]), static=True)
+        rec.log("world/reference/trail", rr.LineStrips2D.from_fields(colors=[REF_COLOR], radii=[0.006]), static=True)
+        rec.log("world/robot/path", rr.LineStrips2D.from_fields(colors=[(80, 120, 230)], radii=[0.008]), static=True)
+        rec.log("world/robot/body", rr.LineStrips2D.from_fields(colors=[(230, 230, 230)], radii=[0.006]), static=True)
+        rec.log("world/robot/heading", rr.Arrows2D.from_fields(colors=[(230, 85, 60)], radii=[0.012]), static=True)
+        rec.log("world/robot/wheels", rr.Arrows2D.from_fields(colors=WHEEL_COLORS, radii=[0.008]), static=True)
+        rec.log("timing/telemetry_dropped", rr.SeriesLines(names=["telemetry drops"], colors=[LIMIT_COLOR]), static=True)
+        self._set_index(0, 0.0, time.time())
+        rec.log("events", rr.TextLog(f"start: scenario={meta.scenario!r} controller={meta.controller!r}", level="INFO"))
+        self._stats.events += 1
+
+    def _set_index(self, step: int, t: float, wall_epoch: float | None) -> None:
+        rec = self._rec
+        rec.reset_time()
+        rec.set_time("step", sequence=int(step))
+        rec.set_time("sim_time", duration=float(t))
+        if wall_epoch is not None:
+            rec.set_time("wall_time", timestamp=float(wall_epoch))
+
+    def _style(self, rr: Any, entity: str, kind: str, payload: Any, styled: set[str]) -> None:
+        styled.add(entity)
+        if kind != "scalars":
+            return
+        style = series_style(entity, len(payload), self.meta or RunMeta())
+        if style is not None:
+            names, colors, widths = style
+            self._rec.log(entity, rr.SeriesLines(names=names, colors=colors, widths=widths), static=True)
+
+    def _log_rows(self, rr: Any, builder: RowBuilder, r: TickRecord, styled: set[str]) -> None:
+        rec = self._rec
+        wall = None if r.wall is None else r.wall + self._wall_offset
+        self._set_index(r.step, r.t, wall)
+        self._last_index = (r.step, r.t, wall)
+        for entity, kind, payload in builder.rows(r):
+            if entity not in styled:
+                self._style(rr, entity, kind, payload, styled)
+            if kind == "scalars":
+                rec.log(entity, rr.Scalars(payload))
+            elif kind == "points":
+                rec.log(entity, rr.Points2D.from_fields(positions=payload))
+            elif kind == "arrows":
+                rec.log(entity, rr.Arrows2D.from_fields(origins=payload[0], vectors=payload[1]))
+            elif kind == "strips":
+                rec.log(entity, rr.LineStrips2D.from_fields(strips=payload))
+
+    def _send_columns(self, rr: Any, builder: RowBuilder, records: Sequence[TickRecord], styled: set[str]) -> None:
+        import numpy as np
+
+        rec = self._rec
+        groups: dict[str, tuple[str, list[int], list[Any]]] = {}
+        steps: list[int] = []
+        times: list[float] = []
+        walls: list[float | None] = []
+        for i, r in enumerate(records):
+            steps.append(int(r.step))
+            times.append(float(r.t))
+            walls.append(None if r.wall is None else r.wall + self._wall_offset)
+            for entity, kind, payload in builder.rows(r):
+                g = groups.get(entity)
+                if g is None:
+                    g = groups[entity] = (kind, [], [])
+                    if entity not in styled:
+                        self._style(rr, entity, kind, payload, styled)
+                g[1].append(i)
+                g[2].append(payload)
+        last = records[-1]
+        self._last_index = (last.step, last.t, walls[-1])
+        step_a = np.asarray(steps, dtype=np.int64)
+        time_a = np.asarray(times, dtype=np.float64)
+        for entity, (kind, idx, payloads) in groups.items():
+            # rows with and without a wall time go in separate calls (an index column is dense)
+            with_wall = [j for j, i in enumerate(idx) if walls[i] is not None]
+            parts = [with_wall, [j for j, i in enumerate(idx) if walls[i] is None]] if with_wall and len(with_wall) < len(idx) else [list(range(len(idx)))]
+            for part in parts:
+                if not part:
+                    continue
+                rows = [idx[j] for j in part]
+                pl = [payloads[j] for j in part]
+                indexes = [
+                    rr.TimeColumn("step", sequence=step_a[rows]),
+                    rr.TimeColumn("sim_time", duration=time_a[rows]),
+                ]
+                if walls[rows[0]] is not None:
+                    indexes.append(rr.TimeColumn("wall_time", timestamp=np.asarray([walls[i] for i in rows], dtype=np.float64)))
+                rec.send_columns(entity, indexes=indexes, columns=_columns(rr, np, kind, pl))
+
+    def _log_event(self, rr: Any, level: str, text: str, t: float | None, wall: float) -> None:
+        step, last_t, _ = self._last_index
+        self._set_index(step, last_t if t is None else t, wall)
+        lvl = _LEVELS.get(str(level).lower(), str(level).upper())
+        self._rec.log("events", rr.TextLog(text, level=lvl))
+
+    def _report_drops(self, rr: Any, dropped: int) -> None:
+        step, t, wall = self._last_index
+        self._set_index(step, t, wall)
+        self._rec.log("timing/telemetry_dropped", rr.Scalars([float(dropped)]))
+        self._log_event(rr, "WARN", f"telemetry fell behind: {dropped} tick records dropped so far (queue full)", None, time.time())
+        self._stats.events += 1
+
+
+def _columns(rr: Any, np: Any, kind: str, payloads: list[Any]) -> Any:
+    n = len(payloads)
+    if kind == "scalars":
+        return rr.Scalars.columns(scalars=np.asarray(payloads, dtype=np.float64).reshape(n, -1))
+    if kind == "points":
+        flat = [p for pl in payloads for p in pl]
+        return rr.Points2D.columns(positions=np.asarray(flat, dtype=np.float32).reshape(-1, 2)).partition([len(pl) for pl in payloads])
+    if kind == "arrows":
+        origins = [p for pl in payloads for p in pl[0]]
+        vectors = [p for pl in payloads for p in pl[1]]
+        return rr.Arrows2D.columns(
+            origins=np.asarray(origins, dtype=np.float32).reshape(-1, 2),
+            vectors=np.asarray(vectors, dtype=np.float32).reshape(-1, 2),
+        ).partition([len(pl[0]) for pl in payloads])
+    if kind == "strips":
+        strips = [np.asarray(s, dtype=np.float32).reshape(-1, 2) for pl in payloads for s in pl]
+        return rr.LineStrips2D.columns(strips=strips).partition([len(pl) for pl in payloads])
+    raise ValueError(kind)  # pragma: no cover
