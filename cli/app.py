@@ -248,7 +248,7 @@ def controller_cmd(
     predictor: bool = O_PREDICTOR,
     predict_delay: Optional[str] = O_PREDICT_DELAY,
     startup_timeout: str = typer.Option("10s", "--startup-timeout", metavar="DURATION", help="Give up if the plant is not found within this time."),
-    plant_timeout: str = typer.Option("1s", "--plant-timeout", metavar="DURATION", help="No odometry for this long: the plant is lost, stop."),
+    plant_timeout: str = typer.Option("1s", "--plant-timeout", metavar="DURATION", help="The plant is lost (the run stops) when no odometry has arrived for --stale-after plus this long, or (lockstep) a step goes unanswered this long, at least 2 s."),
     rerun: RerunMode = O_RERUN,
     rerun_url: Optional[str] = O_RERUN_URL,
     rrd: Optional[Path] = O_RRD,

@@ -1,10 +1,11 @@
 """The in-process harness: the controller's loop and the plant's model in one process.
 
 ``simulate`` composes exactly the objects the two processes wrap —
-``snpid.service.options.build_loop`` and ``snpid.plant_sim.options.build_plant`` — and runs
-them on the lockstep schedule of ``snpid.service.lockstep``. It is what
-``snpid run --mode inprocess``, ``snpid paper`` and ``snpid sweep --engine
-inprocess`` run; a lockstep run over Zenoh gives the same trajectory.
+``snpid.service.options.build_loop`` and ``snpid.plant_sim.options.build_plant`` — and drives
+them with the controller's one driver (``snpid.service.driver.drive``) over
+:class:`InProcessLink`, on the lockstep schedule. It is what ``snpid run --mode inprocess``,
+``snpid paper`` and ``snpid sweep --engine inprocess`` run; a lockstep run over Zenoh is the
+same driver over the same schedule with a query instead of a call, so the same trajectory.
 """
 
 from __future__ import annotations
@@ -14,11 +15,13 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 from snpid.plant_sim.options import PlantOptions, build_plant
-from snpid.service.lockstep import run_lockstep
+from snpid.plant_sim.youbot import YoubotPlant
+from snpid.service.driver import LockstepLink, Received, drive
 from snpid.service.loop import ControlLoop
 from snpid.service.options import ControllerOptions, build_loop, loop_results
 from snpid.service.records import TickRecord
 from snpid.service.scenarios import Scenario
+from snpid.service.scheduler import LockstepSchedule
 
 
 @dataclass
@@ -30,6 +33,24 @@ class Simulation:
     scenario: Scenario
     records: list[TickRecord] = field(default_factory=list)
     true_poses: list[tuple[float, float, float]] = field(default_factory=list)
+
+
+class InProcessLink(LockstepLink):
+    """The pure plant model in this process, stepped on the lockstep schedule (``YoubotPlant.lockstep_step``).
+
+    It can also see what no networked link can: the true pose at each tick (``true_poses``,
+    when given a list to fill).
+    """
+
+    def __init__(self, model: YoubotPlant, true_poses: list[tuple[float, float, float]] | None = None) -> None:
+        super().__init__(model.lockstep_step)
+        self.model = model
+        self.true_poses = true_poses
+
+    def read(self, now: float) -> list[Received]:
+        if self.true_poses is not None:
+            self.true_poses.append(self.model.true_pose)
+        return super().read(now)
 
 
 def plant_options_for(controller: ControllerOptions, plant: PlantOptions | None = None) -> PlantOptions:
@@ -59,16 +80,17 @@ def simulate(
     model = build_plant(plant, t0=0.0)
     records: list[TickRecord] = []
     true_poses: list[tuple[float, float, float]] = []
+    link = InProcessLink(model, true_poses if keep_records else None)
+    schedule = LockstepSchedule(scenario.period, scenario.steps)
 
     def tick(record: TickRecord) -> None:
         if keep_records:
             records.append(record)
-            true_poses.append(model.true_pose)
         if on_tick is not None:
             on_tick(record)
 
     wall0 = time.perf_counter()
-    done = run_lockstep(loop, scenario.steps, scenario.period, model.lockstep_step, on_tick=tick, should_stop=should_stop)
+    done = drive(loop, link, schedule, on_tick=tick, should_stop=should_stop)
     wall = time.perf_counter() - wall0
     status = "ok" if done == scenario.steps else "interrupted"
     controller = replace(controller, mode="inprocess")
@@ -78,7 +100,7 @@ def simulate(
         scenario,
         latency={"command": plant.cmd_latency.to_dict(), "odometry": plant.odom_latency.to_dict()},
         plant_status=model.status(scenario.steps * scenario.period),
-        timing={"loop_lateness": None, "deadline_misses": 0, "wall_duration": wall, "ticks": done},
+        timing={**schedule.report(), "wall_duration": wall},
         status=status,
         reason=None if status == "ok" else f"stopped after {done} of {scenario.steps} ticks",
         series=series,

@@ -17,7 +17,7 @@ Zenoh I/O (keys from ``snpid.protocol.keys``, robot id ``--robot``)
 
 Real time (``mode="realtime"``): the model clock is ``time.monotonic()``. The
 main loop drains received commands (strict decoding; a bad payload is counted
-by its error code and logged, rate-limited), advances the model to now,
+by its error code and logged: the first 5 of each code, then one in 100), advances the model to now,
 publishes the odometry due (``sent`` is the actual publish time) and sleeps
 until the next model event or a new message.
 
@@ -49,6 +49,7 @@ from typing import Any
 from snpid.protocol import messages as msg
 from snpid.protocol.keys import Keys
 from snpid.protocol.options import UsageError, one_line, run_cli, with_options
+from snpid.protocol.ratelimit import RateLimitedLog
 from snpid.protocol.session import endpoint
 
 from .options import PLANT_OPTIONS, PLANT_PROCESS_OPTIONS, PLANT_SESSION_OPTIONS, PlantOptions, build_plant, plant_options
@@ -64,25 +65,6 @@ MAX_STEP_SPAN = 10.0  # s
 _CMD, _STATUS, _RESET, _STEP, _CONTROLLER = "cmd", "status", "reset", "step", "controller"
 
 
-class _RateLimitedWarnings:
-    """The first warning per code at once, then at most one summary per ``interval`` s."""
-
-    def __init__(self, interval: float = 5.0) -> None:
-        self.interval = interval
-        self._last: dict[str, float] = {}
-        self._suppressed: dict[str, int] = collections.Counter()
-
-    def warn(self, code: str, text: str, now: float) -> None:
-        last = self._last.get(code)
-        if last is None or now - last >= self.interval:
-            extra = self._suppressed.pop(code, 0)
-            more = f" (and {extra} more since the last report)" if extra else ""
-            log.warning("%s%s", text, more)
-            self._last[code] = now
-        else:
-            self._suppressed[code] += 1
-
-
 class PlantNode:
     """One plant process's Zenoh shell around a :class:`YoubotPlant`."""
 
@@ -93,7 +75,7 @@ class PlantNode:
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._inbox: collections.deque[tuple[str, Any, float]] = collections.deque()
-        self._warnings = _RateLimitedWarnings()
+        self._badlog = RateLimitedLog(log)
         self.started = time.monotonic()
         self.plant = build_plant(options, t0=self.started if options.mode == "realtime" else 0.0)
         self.counters: collections.Counter[str] = collections.Counter()
@@ -144,7 +126,7 @@ class PlantNode:
             cmd = msg.decode_wheel_cmd(payload)
         except msg.MessageError as err:
             self.plant.count_rejected(err.code)
-            self._warnings.warn(err.code, f"rejected wheel command ({err.code}): {err}", t_rx)
+            self._badlog(f"wheel_cmd:{err.code}", f"rejected wheel command ({err.code}): {err}")
             return
         self.plant.receive_command(cmd, t_rx)
 
@@ -191,7 +173,7 @@ class PlantNode:
         if kind in (_STATUS, _RESET) and query.payload is not None and len(query.payload.to_bytes()) > 0:
             # these take no request: a payload is someone else's message or garbage; never act on it
             self.query_rejected[kind] += 1
-            self._warnings.warn("query:" + kind, f"rejected {kind} query with a {len(query.payload.to_bytes())}-byte payload ({kind} takes none)", time.monotonic())
+            self._badlog(f"query:{kind}", f"rejected {kind} query with a {len(query.payload.to_bytes())}-byte payload ({kind} takes none)")
             self._reply_err(query, f"malformed: {kind} takes no payload")
             return
         if kind == _STATUS:
@@ -214,7 +196,7 @@ class PlantNode:
                 reply = self.plant.lockstep_step(request)
             except msg.MessageError as err:
                 self.step_rejected[err.code] += 1
-                self._warnings.warn("step:" + err.code, f"rejected step request ({err.code}): {err}", time.monotonic())
+                self._badlog(f"step:{err.code}", f"rejected step request ({err.code}): {err}")
                 self._reply_err(query, f"{err.code}: {err}")
                 return
             except ValueError as err:

@@ -11,7 +11,9 @@ Per tick (paper Sec. 3.3):
    sequence number is not newer than the newest seen (reordered or duplicated:
    counted), and measure the latency each newly acknowledged command saw,
    ``cmd_applied - cmd_sent`` (both stamped by their senders' monotonic
-   clocks: meaningful on one host or with synchronised clocks);
+   clocks: meaningful on one host or with synchronised clocks), and, when the
+   link says when each odometry was received, its transport age
+   ``received - sent``;
 2. if there is no odometry yet, or the newest is older than ``stale_after``,
    command zero and do not step the controllers (they would integrate an error
    that is not being observed; the policy is ``stale_policy="stop"``);
@@ -32,7 +34,7 @@ import math
 from array import array
 from collections import deque
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -147,19 +149,37 @@ class ControlLoop:
         self.tick_sat = array("b")  # saturated x, y, theta per tick
         self.cmd_latencies = array("d")
         self.odom_ages = array("d")
+        self.odom_transport = array("d")  # received - sent of each accepted odometry
         self._history: deque[tuple[int, float, tuple[float, float, float, float]]] = deque(maxlen=256)
 
     # ------------------------------------------------------------------ tick
-    def tick(self, now: float, odometry: Iterable[Odometry] = ()) -> tuple[WheelCommand, TickRecord]:
-        """One control step at clock time ``now`` with the odometry delivered since the last."""
+    def tick(
+        self,
+        now: float,
+        odometry: Sequence[Odometry] = (),
+        received: Sequence[float] | None = None,
+        *,
+        lateness: float | None = None,
+        wall: float | None = None,
+    ) -> tuple[WheelCommand, TickRecord]:
+        """One control step at clock time ``now`` with the odometry delivered since the last.
+
+        ``received``: when each odometry was received (the link's clock), for its transport age;
+        ``lateness`` and ``wall``: the schedule's wake-up minus deadline and wake-up time, for
+        the record (real time).
+        """
         cmd_latency = None
-        for odom in odometry:
+        transport = None
+        for i, odom in enumerate(odometry):
             self.counters["odom_received"] += 1
             last = self.last_odom
             if last is not None and odom.seq <= last.seq:
                 self.counters["odom_reordered"] += 1
                 continue
             self.last_odom = odom
+            if received is not None:
+                transport = received[i] - odom.sent
+                self.odom_transport.append(transport)
             self.sample_t.append(odom.sampled - self.t_start)
             self.sample_pose.extend(odom.pose)
             if odom.cmd_seq > self._last_acked and odom.cmd_applied is not None and odom.cmd_sent is not None:
@@ -185,7 +205,7 @@ class ControlLoop:
             self.tick_u.extend(_ZERO3)
             self.tick_sat.extend(_NOSAT)
             pose = _NAN3 if odom is None else odom.pose
-            return cmd, TickRecord(seq, t, ref, pose, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), _ZERO4, seq, states, True, -1 if odom is None else odom.seq, age, cmd_latency)  # type: ignore[arg-type]
+            return cmd, TickRecord(seq, t, ref, pose, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), _ZERO4, seq, states, True, -1 if odom is None else odom.seq, age, cmd_latency, lateness, wall, transport)  # type: ignore[arg-type]
 
         pose = self._predict(odom, now) if self.config.predictor else odom.pose
         ex = ref[0] - pose[0]
@@ -206,7 +226,7 @@ class ControlLoop:
         states = (cx.state(), cy.state(), cth.state()) if self.config.record_states else _NO_STATES
         self.tick_u.extend((ux, uy, uth))
         self.tick_sat.extend((cx.saturated, cy.saturated, cth.saturated))
-        return cmd, TickRecord(seq, t, ref, pose, (ex, ey, eth), (ux, uy, uth), wheels, seq, states, False, odom.seq, age, cmd_latency)
+        return cmd, TickRecord(seq, t, ref, pose, (ex, ey, eth), (ux, uy, uth), wheels, seq, states, False, odom.seq, age, cmd_latency, lateness, wall, transport)
 
     # ------------------------------------------------------------------ prediction
     def assumed_delay(self) -> float:
@@ -267,8 +287,8 @@ class ControlLoop:
         return out
 
     def timing(self) -> dict:
-        """Odometry age and measured command latency distributions, s."""
-        return {"odom_age": distribution(self.odom_ages), "command_latency": distribution(self.cmd_latencies)}
+        """Odometry age, odometry transport age and measured command latency distributions, s."""
+        return {"odom_age": distribution(self.odom_ages), "odom_transport": distribution(self.odom_transport), "command_latency": distribution(self.cmd_latencies)}
 
     def series(self) -> dict[str, list]:
         """The tracking samples as lists (for results files and plots)."""

@@ -32,6 +32,7 @@ class TickRecord:
     odom_seq: int = -1
     odom_age: float | None = None  # t - odometry.sampled, s
     cmd_latency: float | None = None  # newly acknowledged command: applied - sent, s
-    lateness: float | None = None  # real time only: wake-up - deadline, s
+    lateness: float | None = None  # real time only: wake-up - deadline, s (from the schedule)
     wall: float | None = None  # monotonic time of the tick (real time only)
+    odom_transport: float | None = None  # newest odometry accepted this tick: received - sent, s
     extra: dict[str, float] = field(default_factory=dict)

@@ -1,20 +1,66 @@
-"""A fixed-rate scheduler on absolute monotonic deadlines.
+"""The schedules a control loop runs on: absolute wall-clock deadlines, or simulated time.
 
-Deadline ``k`` is ``start + k * period``, computed from ``k`` (not accumulated),
-so the rate never drifts. ``time.sleep`` wakes 0.1-0.2 ms late on these
-machines, so the scheduler sleeps until ``spin`` seconds before the deadline and
-then spins (see ``../shared/dependency-notes.md``). A tick that starts more than
-one period late skips the deadlines it missed instead of bursting to catch up,
-and counts them: the robot wants the newest command, not a backlog.
+A schedule is an iterable of :class:`Tick` (when the tick is, when the next one is due, how late
+it woke) with a ``report()`` of its timing; the driver (``snpid.service.driver.drive``) hands each
+tick's time and lateness to the loop, so nothing patches a record afterwards.
+
+:class:`DeadlineScheduler` (real time): deadline ``k`` is ``start + k * period``, computed from
+``k`` (not accumulated), so the rate never drifts. ``time.sleep`` wakes 0.1-0.2 ms late on these
+machines, so the scheduler sleeps until ``spin`` seconds before the deadline and then spins (see
+``../shared/dependency-notes.md``). A tick that starts more than one period late skips the
+deadlines it missed instead of bursting to catch up, and counts them: the robot wants the newest
+command, not a backlog.
+
+:class:`LockstepSchedule` (simulated time): tick ``k`` at ``k * period``, never late; the plant
+advances to the next tick's time when it is stepped.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from typing import Callable
+from dataclasses import dataclass
+from typing import Callable, Iterator
 
 from snpid.service.metrics import distribution
+
+
+@dataclass(frozen=True, slots=True)
+class Tick:
+    """One control tick as a schedule hands it out.
+
+    ``k``: the tick's index (a deadline's, in real time); ``now``: the clock reading the loop
+    uses (simulated ``k * period``, or the monotonic wake-up); ``until``: when the next tick is
+    due (what a lockstep plant advances to); ``lateness``: wake-up minus deadline, s, and
+    ``wall``: the monotonic wake-up (real time only).
+    """
+
+    k: int
+    now: float
+    until: float
+    lateness: float | None = None
+    wall: float | None = None
+
+
+class LockstepSchedule:
+    """``steps`` ticks at ``t = k * period`` in simulated time."""
+
+    def __init__(self, period: float, steps: int) -> None:
+        if not (period > 0 and math.isfinite(period)):
+            raise ValueError(f"period must be > 0, got {period}")
+        self.period = period
+        self.steps = steps
+        self.ticks = 0
+
+    def __iter__(self) -> Iterator[Tick]:
+        period = self.period
+        for k in range(self.steps):
+            self.ticks = k + 1
+            yield Tick(k, k * period, (k + 1) * period)
+
+    def report(self) -> dict:
+        """Simulated time is never late."""
+        return {"loop_lateness": None, "deadline_misses": 0, "ticks": self.ticks}
 
 
 class DeadlineScheduler:
@@ -79,6 +125,14 @@ class DeadlineScheduler:
         self.lateness.append(late)
         self.k += 1
         return k, deadline, now
+
+    def run(self, steps: int) -> Iterator[Tick]:
+        """The ticks of a run of ``steps`` deadlines (fewer if a stall skipped past the end)."""
+        while self.k < steps:
+            k, deadline, now = self.wait()
+            if k >= steps:  # a stall skipped past the end
+                return
+            yield Tick(k, now, self.deadline(), self.lateness[-1], now)
 
     def time_left(self) -> float:
         """Seconds until the next deadline (negative if already late)."""

@@ -14,7 +14,7 @@ from snpid.plant_sim.youbot import YoubotPlant
 from snpid.protocol.messages import Odometry, StepRequest
 from snpid.protocol.robot import MecanumKinematics, geometry
 from snpid.service.controllers import make_controllers
-from snpid.service.lockstep import run_lockstep
+from snpid.service.driver import run_lockstep
 from snpid.service.loop import ControlLoop, LoopConfig
 from snpid.service.metrics import mad, mad_about_mean, overshoot, percent_error, rms
 from snpid.service.scenarios import SCENARIOS, CsvTrajectory, get_scenario, rose, sinusoid, trapezoid

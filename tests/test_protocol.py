@@ -209,3 +209,37 @@ def test_step_request_until_before_t_is_out_of_range() -> None:
     bad = msgpack.packb({"v": 1, "type": "step", "seq": 1, "t": 1.0, "until": 0.5, "command": None})
     with pytest.raises(m.OutOfRange):
         m.decode_step_request(bad)
+
+
+# --------------------------------------------------------------------------- the rate-limited bad-input log
+@SETTINGS
+@given(keys=st.lists(st.sampled_from(["a", "b", "c"]), max_size=400), first=st.integers(0, 6), every=st.integers(1, 50))
+def test_rate_limited_log_writes_the_first_n_then_one_in_every_and_counts_all(keys, first, every) -> None:
+    import logging
+
+    from snpid.protocol.ratelimit import RateLimitedLog
+
+    class Lines(logging.Handler):
+        def __init__(self) -> None:
+            super().__init__()
+            self.lines: list[str] = []
+
+        def emit(self, record: logging.LogRecord) -> None:
+            self.lines.append(record.getMessage())
+
+    logger = logging.getLogger(f"test.ratelimit.{first}.{every}")
+    logger.propagate = False
+    handler = Lines()
+    logger.handlers[:] = [handler]
+    rl = RateLimitedLog(logger, first=first, every=every)
+    seen: dict[str, int] = {}
+    expected = []
+    for key in keys:
+        seen[key] = seen.get(key, 0) + 1
+        n = seen[key]
+        logged = rl(key, f"bad {key}")
+        assert logged == (n <= first or n % every == 0)
+        if logged:
+            expected.append(f"bad {key} (#{n}" + (f"; from now on one in {every} is logged)" if n == first else ")"))
+    assert handler.lines == expected
+    assert rl.counts == seen  # every occurrence counted, whatever was written

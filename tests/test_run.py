@@ -57,6 +57,11 @@ def test_lockstep_over_zenoh_equals_the_in_process_run(impairment, free_port, su
     for measure in ("rms", "mad"):
         for axis in ("x", "y", "theta"):
             assert net["metrics"][measure][axis] == pytest.approx(local["metrics"][measure][axis], abs=1e-12)
+    # the whole loop matched, not only the poses: every count and every measured time (simulated, exact)
+    assert {k: v for k, v in net["counters"]["controller"].items() if k != "rejected"} == local["counters"]["controller"]
+    for key in ("odom_age", "command_latency", "odom_transport"):
+        assert net["timing"][key] == local["timing"][key], key
+    assert net["timing"]["odom_transport"]["max"] == 0.0  # no transport in simulated time: received = delivered
     if impairment:  # the impairment really acted, identically
         assert net["counters"]["plant"]["dropped"] > 0
         assert net["counters"]["plant"]["dropped"] == local["counters"]["plant"]["dropped"]
@@ -77,6 +82,9 @@ def test_short_realtime_run_tracks_and_reports_timing(free_port, subprocess_env,
     for key in ("p50", "p99", "max"):
         assert math.isfinite(res["timing"]["loop_lateness"][key])
     assert res["metrics"]["rms"]["theta"] < 0.39  # below the initial heading error pi/8
+    # every accepted odometry's receive time was kept: received after the plant published it (one host's monotonic clock)
+    transport = res["timing"]["odom_transport"]
+    assert transport["n"] >= 70 and transport["p50"] > 0.0
     assert set(res["versions"]) >= {"snpid", "eclipse-zenoh", "numpy", "msgpack"}
     print("realtime timing:", json.dumps(res["timing"]))  # reported, not asserted
 

@@ -9,7 +9,7 @@
 
 Each run is the package's own in-process lockstep run (``snpid.service.options.build_loop``
 + ``snpid.plant_sim.youbot.YoubotPlant`` ideal plant, no latency, no watchdog +
-``snpid.service.lockstep.run_lockstep``), with the scenario duration overridden; metrics
+``snpid.service.driver.run_lockstep``), with the scenario duration overridden; metrics
 are ``ControlLoop.metrics()`` (RMS, MAD = mean|e|, heading error wrapped). Seeds
 0-9. Failure: see ``run``. Output also goes to
 ``docs/analysis/results/ekf_<name>.md``.
@@ -33,7 +33,7 @@ from paper_sim import PUBLISHED  # noqa: E402
 from snpid.plant_sim.youbot import YoubotPlant  # noqa: E402
 from snpid.protocol.robot import geometry  # noqa: E402
 from snpid.service.controllers import CONTROLLERS  # noqa: E402
-from snpid.service.lockstep import run_lockstep  # noqa: E402
+from snpid.service.driver import run_lockstep  # noqa: E402
 from snpid.service.options import ControllerOptions, build_loop  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "results"

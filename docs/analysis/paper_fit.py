@@ -322,7 +322,7 @@ def cmd_check():
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
     from snpid.plant_sim.youbot import YoubotPlant
     from snpid.protocol.robot import geometry
-    from snpid.service.lockstep import run_lockstep
+    from snpid.service.driver import run_lockstep
     from snpid.service.options import ControllerOptions, build_loop
 
     for scn in SCN:

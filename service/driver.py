@@ -1,0 +1,129 @@
+"""One driver for read -> update -> write, whatever the plant link and the clock.
+
+As ros2_control's controller manager drives its hardware interfaces' ``read()`` and ``write()``
+around the controllers' ``update()``, :func:`drive` runs every control tick the same way::
+
+    for tick in schedule:                        # the clock: simulated time or absolute deadlines
+        received = link.read(tick.now)           # odometry delivered since the last tick, with receive times
+        cmd, record = loop.tick(tick.now, ...)   # the pure control tick (snpid.service.loop)
+        link.write(cmd, tick.until)              # the command out; a lockstep plant advances to `until`
+
+A :class:`PlantLink` is everything the loop knows of the plant: it owns the transport, the
+decoding and its counters, and the plant's liveness (``read``/``write`` raise :class:`PlantLost`).
+Three implementations exist:
+
+* :class:`LockstepLink` over a ``step`` function: in process
+  (``snpid.cli.harness.InProcessLink``, the pure ``YoubotPlant.lockstep_step``) and over Zenoh
+  (``snpid.service.links.LockstepZenohLink``, one ``sim/step`` query per tick): the same class,
+  so the two runs are the same trajectory by construction; the query can only add
+  encode/decode, which is exact for float64;
+* ``snpid.service.links.RealtimeZenohLink``: an odometry subscriber's inbox and a publisher.
+
+Nothing here reads a clock or touches the network.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Iterable, Protocol
+
+from snpid.protocol.messages import Odometry, StepReply, StepRequest, WheelCommand
+from snpid.service.loop import ControlLoop
+from snpid.service.records import TickRecord
+from snpid.service.scheduler import LockstepSchedule, Tick
+
+StepFn = Callable[[StepRequest], StepReply]
+Received = tuple[Odometry, float]  # an odometry message and when it was received (the link's clock)
+
+
+class PlantLost(RuntimeError):
+    """The plant went away (its liveliness token dropped, it fell silent, or it stopped answering)."""
+
+
+class StartupTimeout(RuntimeError):
+    """The plant did not show up in time."""
+
+
+class PlantLink(Protocol):
+    """What the driver needs of a plant."""
+
+    def start(self, t0: float) -> None:
+        """The run begins at clock time ``t0`` (a lockstep plant samples its first odometry)."""
+
+    def read(self, now: float) -> list[Received]:
+        """The odometry delivered since the last read, each with its receive time; raises PlantLost."""
+
+    def write(self, command: WheelCommand, until: float) -> None:
+        """Send the tick's command; ``until`` is when the next tick is due. Raises PlantLost."""
+
+
+class LockstepLink:
+    """A plant that owns simulated time, advanced one tick at a time by ``step``.
+
+    ``start`` sends step 0 (``t = until = t0``, no command), which only samples the odometry
+    deliverable at ``t0``; every ``write`` sends the tick's command with ``until`` = the next
+    tick's time and keeps the odometry of the reply for the next ``read``. An odometry message's
+    receive time is its delivery time (``sent``): there is no transport in simulated time.
+    """
+
+    def __init__(self, step: StepFn) -> None:
+        self._step = step
+        self._seq = 0
+        self._delivered: tuple[Odometry, ...] = ()
+
+    def start(self, t0: float = 0.0) -> None:
+        self._seq = 0
+        self._delivered = self._step(StepRequest(seq=0, t=t0, until=t0, command=None)).odometry
+
+    def read(self, now: float) -> list[Received]:
+        delivered, self._delivered = self._delivered, ()
+        return [(o, o.sent) for o in delivered]
+
+    def write(self, command: WheelCommand, until: float) -> None:
+        self._seq += 1
+        self._delivered = self._step(StepRequest(seq=self._seq, t=command.sent, until=until, command=command)).odometry
+
+
+def drive(
+    loop: ControlLoop,
+    link: PlantLink,
+    schedule: Iterable[Tick],
+    *,
+    on_tick: Callable[[TickRecord], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> int:
+    """Run ``loop`` against ``link`` on ``schedule``; return the number of ticks done.
+
+    ``on_tick`` gets every tick's record after the command is out (also when ``write`` failed:
+    the tick happened). ``should_stop`` is asked before each tick. PlantLost propagates.
+    """
+    ticks = iter(schedule)
+    done = 0
+    started = False
+    while should_stop is None or not should_stop():
+        tick = next(ticks, None)
+        if tick is None:
+            break
+        if not started:
+            link.start(tick.now)
+            started = True
+        received = link.read(tick.now)
+        cmd, record = loop.tick(tick.now, [o for o, _ in received], [t for _, t in received], lateness=tick.lateness, wall=tick.wall)
+        try:
+            link.write(cmd, tick.until)
+        finally:
+            done += 1
+            if on_tick is not None:
+                on_tick(record)
+    return done
+
+
+def run_lockstep(
+    loop: ControlLoop,
+    steps: int,
+    period: float,
+    step: StepFn,
+    on_tick: Callable[[TickRecord], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> int:
+    """``steps`` ticks at ``t = k * period`` against a ``step`` function (e.g. ``YoubotPlant.lockstep_step``)."""
+    return drive(loop, LockstepLink(step), LockstepSchedule(period, steps), on_tick=on_tick, should_stop=should_stop)
