@@ -25,6 +25,7 @@ from benchmarks.common import side_by_side
 from snpid.cli.harness import plant_options_for
 from snpid.plant_sim.options import build_plant
 from snpid.protocol.messages import StepRequest, WheelCommand, decode_odometry, encode
+from snpid.protocol.robot import AXES
 from snpid.service.controllers import CONTROLLERS, make_axis_controller, make_controllers
 from snpid.service.options import ControllerOptions, build_loop
 
@@ -312,7 +313,7 @@ def run(quick: bool = False, log=print) -> dict[str, Any]:
     tick3: dict[str, Any] = {}
     for name in CONTROLLERS:
         tick3[name] = _tick3_timer(make_controllers(name, seed=0), errs3)
-    tick3["simple_pid.PID"] = _tick3_timer(tuple(simple_pid_for(g["kp"][a], g["ki"][a], g["kd"][a]) for a in ("x", "y", "theta")), errs3, simple=True)  # type: ignore[arg-type]
+    tick3["simple_pid.PID"] = _tick3_timer(tuple(simple_pid_for(g["kp"][a], g["ki"][a], g["kd"][a]) for a in AXES), errs3, simple=True)  # type: ignore[arg-type]
     tick3["numpy EKF-SNPID (3x3)"] = _tick3_timer(tuple(NumpyEkfSnpid(c.w_init) for c in make_controllers("ekf-snpid", seed=0)), errs3)  # type: ignore[arg-type]
     per_tick3 = side_by_side(tick3, rounds, seed=2, reference="ekf-snpid")
     log("  three axes done")

@@ -14,6 +14,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from snpid.protocol.stats import distribution
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 BLAS_ENV = ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NPY_DISABLE_CPU_FEATURES")
 
@@ -86,17 +88,13 @@ def pct(values: Sequence[float], q: float) -> float:
 
 
 def summary(values: Sequence[float]) -> dict[str, float]:
-    """n, median, p90, min, max of a sample."""
-    a = np.asarray(values, dtype=float)
-    if a.size == 0:
-        return {"n": 0, "median": math.nan, "p90": math.nan, "min": math.nan, "max": math.nan}
-    return {"n": int(a.size), "median": float(np.median(a)), "p90": float(np.percentile(a, 90)), "min": float(a.min()), "max": float(a.max())}
+    """n, median, p90, min, max of a sample: the results' distribution, the median by its name."""
+    d = distribution(values, (50, 90))
+    return {"n": d["n"], "median": d["p50"], "p90": d["p90"], "min": d["min"], "max": d["max"]}
 
 
 def dist(values: Sequence[float]) -> dict[str, float]:
-    """n, mean, p50, p90, p99, max of a timing sample: the same summary the results use."""
-    from snpid.service.metrics import distribution
-
+    """The summary the results use (``snpid.protocol.stats.distribution``)."""
     return distribution(values)
 
 

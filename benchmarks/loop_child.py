@@ -35,7 +35,10 @@ import numpy as np
 from snpid.protocol.messages import WheelCommand, encode
 from snpid.protocol.robot import MecanumKinematics, geometry
 from snpid.service.controllers import make_controllers
+from snpid.protocol.stats import distribution
 from snpid.service.scheduler import DeadlineScheduler
+
+PCTS = (50, 90, 99, 99.9)  # lateness tails: p999 too
 
 KINDS = ("deadline", "deadline-nospin", "naive")
 
@@ -54,21 +57,6 @@ def _work_factory():
         encode(WheelCommand(seq=k, sent=now, wheels=wheels))
 
     return work
-
-
-def _pcts(a: np.ndarray) -> dict[str, float]:
-    if a.size == 0:
-        return {"n": 0}
-    return {
-        "n": int(a.size),
-        "mean": float(a.mean()),
-        "p50": float(np.percentile(a, 50)),
-        "p90": float(np.percentile(a, 90)),
-        "p99": float(np.percentile(a, 99)),
-        "p999": float(np.percentile(a, 99.9)),
-        "max": float(a.max()),
-        "min": float(a.min()),
-    }
 
 
 def run_loop(kind: str, rate: float, duration: float) -> dict:
@@ -132,9 +120,9 @@ def run_loop(kind: str, rate: float, duration: float) -> dict:
         "duration_s": duration,
         "ticks": int(n),
         "achieved_rate_hz": float((n - 1) / (w[-1] - w[0])) if n > 1 else math.nan,
-        "lateness_s": _pcts(np.asarray(late)),
-        "interval_error_s": _pcts(iv - period),
-        "abs_interval_error_s": _pcts(np.abs(iv - period)),
+        "lateness_s": distribution(late, PCTS),
+        "interval_error_s": distribution(iv - period, PCTS),
+        "abs_interval_error_s": distribution(np.abs(iv - period), PCTS),
         "intervals_over_1_5_periods": int((iv > 1.5 * period).sum()),
         "deadline_misses": int(missed),
         "drift_s": drift,

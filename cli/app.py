@@ -21,6 +21,7 @@ from snpid.plant_sim.latency import JITTER_DISTS
 from snpid.plant_sim.node import plant_command
 from snpid.plant_sim.options import PLANT_OPTIONS
 from snpid.protocol.options import integer, run_cli, with_options
+from snpid.protocol.robot import AXES
 from snpid.protocol.session import SESSION_OPTIONS
 
 app = typer.Typer(
@@ -63,7 +64,7 @@ def _print_metrics_table(results: dict[str, Any]) -> None:
     err(f"  {'':16}{'x_e':>12}{'y_e':>12}{'theta_e':>12}\n")
     for key in ("rms", "mad", "max_abs", "overshoot", "saturation_time"):
         row = m.get(key, {})
-        err(f"  {key:16}" + "".join(f"{_fmt(row.get(a)):>12}" for a in ("x", "y", "theta")) + "\n")
+        err(f"  {key:16}" + "".join(f"{_fmt(row.get(a)):>12}" for a in AXES) + "\n")
     t = results.get("timing", {})
     lat = (t.get("command_latency") or {})
     age = (t.get("odom_age") or {})

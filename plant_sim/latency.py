@@ -41,7 +41,6 @@ sequence of pushes give the same deliveries, bit for bit.
 from __future__ import annotations
 
 from array import array
-from collections.abc import Sequence
 
 import heapq
 import math
@@ -49,6 +48,8 @@ import random
 import re
 from dataclasses import asdict, dataclass, replace
 from typing import Any, Generic, TypeVar
+
+from snpid.protocol.stats import distribution
 
 T = TypeVar("T")
 
@@ -170,24 +171,6 @@ def per_direction(common: LatencyModel, cmd_delay: float | None = None, odom_del
     return cmd, odom
 
 
-def delay_summary(delays: Sequence[float]) -> dict[str, float | int | None]:
-    """count, mean, std, min, p50, p90, p99, max of a list of delays (s); None when empty."""
-    n = len(delays)
-    if n == 0:
-        return {"count": 0, "mean": None, "std": None, "min": None, "p50": None, "p90": None, "p99": None, "max": None}
-    s = sorted(delays)
-    mean = math.fsum(s) / n
-    var = math.fsum((x - mean) ** 2 for x in s) / n
-
-    def q(p: float) -> float:  # linear interpolation, numpy's default ("linear")
-        pos = p * (n - 1)
-        lo = int(math.floor(pos))
-        hi = min(lo + 1, n - 1)
-        return s[lo] + (s[hi] - s[lo]) * (pos - lo)
-
-    return {"count": n, "mean": mean, "std": math.sqrt(var), "min": s[0], "p50": q(0.5), "p90": q(0.9), "p99": q(0.99), "max": s[-1]}
-
-
 class DeliveryQueue(Generic[T]):
     """A timed delivery queue applying a :class:`LatencyModel`.
 
@@ -291,7 +274,7 @@ class DeliveryQueue(Generic[T]):
             "delivered": self.delivered,
             "reordered": self.reordered,
             "pending": len(self._heap),
-            "delay": delay_summary(self.delays),
+            "delay": {"count": len(self.delays), **distribution(self.delays)},  # count: version 1's name of n
         }
 
 

@@ -186,6 +186,16 @@ class RealtimeZenohLink(ZenohLink):
         if self._publisher is not None:
             self._publisher.put(msg.encode(msg.WheelCommand(seq=self._last_seq + 1, sent=time.monotonic(), wheels=(0.0, 0.0, 0.0, 0.0))))
 
+    def close(self) -> None:
+        """Undeclare, then count the bad payloads that came after the last tick: nothing received goes unrecorded."""
+        super().close()
+        while self._inbox:
+            payload, _t_rx = self._inbox.popleft()
+            try:
+                msg.decode_odometry(payload)
+            except msg.MessageError as err:
+                self._reject("odometry", err)
+
 
 class LockstepZenohLink(LockstepLink, ZenohLink):
     """A plant in lockstep: one ``sim/step`` query per tick carries the command and returns the odometry.

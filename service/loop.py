@@ -40,8 +40,9 @@ import numpy as np
 
 from snpid.protocol.messages import Odometry, WheelCommand
 from snpid.protocol.robot import MecanumKinematics, integrate_twist, wrap_angle
+from snpid.protocol.stats import distribution
 from snpid.service.controllers.base import AxisController
-from snpid.service.metrics import distribution, tracking_metrics
+from snpid.service.metrics import tracking_metrics
 from snpid.service.records import TickRecord
 from snpid.service.scenarios import Trajectory
 
@@ -279,7 +280,7 @@ class ControlLoop:
         refs = np.array([self.trajectory(ti) for ti in t], dtype=float).reshape(-1, 3)
         errors = refs - poses
         if self.config.wrap_theta and errors.size:
-            errors[:, 2] = (errors[:, 2] + math.pi) % (2 * math.pi) - math.pi
+            errors[:, 2] = wrap_angle(errors[:, 2])
         u = np.asarray(self.tick_u, dtype=float).reshape(-1, 3)
         sat = np.asarray(self.tick_sat, dtype=bool).reshape(-1, 3)
         out = tracking_metrics(errors, refs, poses, u, sat, self.config.period)

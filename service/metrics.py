@@ -23,7 +23,8 @@ from typing import Sequence
 
 import numpy as np
 
-AXIS_NAMES = ("x", "y", "theta")
+from snpid.protocol.robot import AXES
+
 # A run still this far off on any axis (mean |e| over its last quarter, m or rad) has diverged:
 # large transients (the trapezoid's 3 m offset) are not divergence, not settling is.
 DIVERGED_FINAL = 0.5  # "diverged" in rows and tables: blew up, or never settled
@@ -32,7 +33,7 @@ DIVERGED_FINAL = 0.5  # "diverged" in rows and tables: blew up, or never settled
 def diverged(metrics: dict) -> bool:
     """True when any axis' RMS is missing or not finite, or its ``final_abs`` exceeds ``DIVERGED_FINAL``."""
     rms_, final = metrics.get("rms") or {}, metrics.get("final_abs") or {}
-    for a in AXIS_NAMES:
+    for a in AXES:
         r, f = rms_.get(a), final.get(a)
         if r is None or not math.isfinite(r) or f is None or not math.isfinite(f) or f > DIVERGED_FINAL:
             return True
@@ -118,7 +119,7 @@ def tracking_metrics(
     saturated = np.asarray(saturated, dtype=bool).reshape(-1, 3)
     out: dict[str, dict[str, float]] = {k: {} for k in ("rms", "mad", "mad_about_mean", "max_abs", "final_abs", "overshoot", "effort", "saturation_time")}
     tail = errors[-max(1, errors.shape[0] // 4) :] if errors.shape[0] else errors
-    for i, axis in enumerate(AXIS_NAMES):
+    for i, axis in enumerate(AXES):
         e = errors[:, i]
         out["rms"][axis] = rms(e)
         out["mad"][axis] = mad(e)
@@ -142,20 +143,5 @@ def summarize(values: Sequence[float]) -> dict[str, float]:
         "p25": float(np.percentile(a, 25)),
         "p75": float(np.percentile(a, 75)),
         "min": float(a.min()),
-        "max": float(a.max()),
-    }
-
-
-def distribution(values: Sequence[float]) -> dict[str, float]:
-    """Timing distribution summary: n, mean, p50, p90, p99, max (NaN when empty)."""
-    a = np.asarray([v for v in values if v is not None], dtype=float)
-    if a.size == 0:
-        return {"n": 0, "mean": math.nan, "p50": math.nan, "p90": math.nan, "p99": math.nan, "max": math.nan}
-    return {
-        "n": int(a.size),
-        "mean": float(a.mean()),
-        "p50": float(np.percentile(a, 50)),
-        "p90": float(np.percentile(a, 90)),
-        "p99": float(np.percentile(a, 99)),
         "max": float(a.max()),
     }

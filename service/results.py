@@ -31,6 +31,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from snpid.protocol.robot import AXES
+
 SCHEMA = "snpid.results"
 SCHEMA_VERSION = 1
 STATUSES = ("ok", "interrupted", "failed")
@@ -142,7 +144,7 @@ def validate_results(obj: Any) -> dict[str, Any]:
         if key not in obj:
             raise ValueError(f"results object lacks {key!r}")
     for measure in ("rms", "mad"):
-        for axis in ("x", "y", "theta"):
+        for axis in AXES:
             if axis not in obj["metrics"].get(measure, {}):
                 raise ValueError(f"results metrics.{measure}.{axis} missing")
     return obj

@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Iterator
 
-from snpid.service.metrics import distribution
+from snpid.protocol.stats import distribution
 
 
 @dataclass(frozen=True, slots=True)

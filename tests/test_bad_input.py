@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 from collections import Counter
 from typing import Any, Callable
 
@@ -156,7 +157,8 @@ def test_malformed_messages_during_a_run_are_counted_by_code_and_never_reach_a_w
     port, listen = free_ports(2)
     out = tmp_path / "c.json"
     procs.start("plant", plant_cmd(port, "--geometry", "youbot"))
-    ctrl = procs.start("controller", controller_cmd(port, "--duration", "6", "--geometry", "youbot", "--listen-port", str(listen), "--out", str(out)))
+    # long enough to outlast the attack on a busy machine; stopped by SIGINT once the attack is over
+    ctrl = procs.start("controller", controller_cmd(port, "--duration", "120", "--geometry", "youbot", "--listen-port", str(listen), "--out", str(out)))
     foreign = clients(port, listen, watch=False)  # no local subscribers: matching below means the remote ones
     wait_for(lambda: (lambda s: s and s["counters"]["applied"] >= 5)(foreign.status(timeout=1.0)), HANG, "the run to start", procs)
     foreign.wait_subscribed(KEYS.wheel_cmd)  # the plant
@@ -199,15 +201,20 @@ def test_malformed_messages_during_a_run_are_counted_by_code_and_never_reach_a_w
     assert st_["counters"]["stale"] >= 1 and st_["counters"]["resets"] == 0
     assert st_["node"]["query_rejected"] == {"status": 1, "reset": 2}
 
-    assert ctrl.wait(HANG) == 0, ctrl.stderr()
+    # valid traffic goes on after the attack: the plant keeps applying the controller's commands
+    applied = st_["counters"]["applied"]
+    wait_for(lambda: (lambda s: s and s["counters"]["applied"] >= applied + 20)(foreign.status(timeout=1.0)), HANG, "20 more commands applied after the attack", procs)
+    assert ctrl.poll() is None, "the controller must outlast the attack: every payload was sent while it ran"
+    ctrl.signal(signal.SIGINT)
+    assert ctrl.wait(HANG) == 130, ctrl.stderr()
     res = json.loads(out.read_text())
     counters = res["counters"]["controller"]
     print("sent to the plant:", dict(cmd_tally), "\nsent to the controller:", dict(odom_tally), "\nstatus checks during the attack:", len(seen))
-    assert res["status"] == "ok"
+    assert res["status"] == "interrupted" and res["reason"] == "SIGINT received"
     assert counters["rejected"] == {code: odom_tally.get(code, 0) for code in msg.ERROR_CODES}
     # valid traffic went on: every tick ran, fresh odometry kept coming, commands kept being applied
     # (ticks on the absolute 20 Hz grid: a stall of the machine skips deadlines, counted as misses)
-    assert counters["ticks"] + res["timing"]["deadline_misses"] == 120 and counters["stale_ticks"] <= 5
+    assert counters["ticks"] == res["timing"]["ticks"] >= 20 and counters["stale_ticks"] <= 5
     assert res["counters"]["plant"]["applied"] >= counters["ticks"] - 10
     assert res["counters"]["plant"]["rejected"] == expected_cmd
     assert "rejected" in ctrl.stderr()  # logged, rate-limited

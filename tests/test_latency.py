@@ -12,7 +12,8 @@ import math
 
 import pytest
 
-from snpid.plant_sim.latency import DeliveryQueue, LatencyModel, delay_summary, parse_duration
+from snpid.plant_sim.latency import DeliveryQueue, LatencyModel, parse_duration
+from snpid.protocol.stats import distribution
 
 N = 20_000
 
@@ -52,7 +53,7 @@ def test_constant_delay_is_exact() -> None:
 def test_uniform_jitter_matches_its_distribution() -> None:
     delay, jitter = 0.05, 0.01
     d = _delays(LatencyModel(delay=delay, jitter=jitter, jitter_dist="uniform"))
-    st = delay_summary(d)
+    st = distribution(d)
     sigma = jitter / math.sqrt(3.0)
     assert abs(st["mean"] - delay) < 5 * sigma / math.sqrt(N)
     # SE of a sample std: sigma * sqrt((kurtosis - 1) / (4N)), kurtosis 1.8 for a uniform
@@ -64,7 +65,7 @@ def test_uniform_jitter_matches_its_distribution() -> None:
 def test_normal_jitter_matches_its_distribution() -> None:
     delay, jitter = 0.05, 0.01
     d = _delays(LatencyModel(delay=delay, jitter=jitter, jitter_dist="normal"))
-    st = delay_summary(d)
+    st = distribution(d)
     assert abs(st["mean"] - delay) < 5 * jitter / math.sqrt(N)
     assert abs(st["std"] - jitter) < 5 * jitter / math.sqrt(2 * N)
     assert _ks(d, lambda x: 0.5 * (1.0 + math.erf((x - delay) / (jitter * math.sqrt(2.0))))) < _ks_crit(N)
@@ -81,7 +82,7 @@ def test_pareto_jitter_is_a_lomax_tail_above_the_delay() -> None:
         frac = sum(x <= qp for x in d) / N
         assert abs(frac - p) < 5 * math.sqrt(p * (1 - p) / N)
     # heavy tail: the 99.9th percentile is far beyond what a normal of the same std gives
-    st = delay_summary(d)
+    st = distribution(d)
     assert sorted(d)[int(0.999 * N)] > st["mean"] + 3.5 * st["std"]
 
 
@@ -216,20 +217,26 @@ def test_stats_layout_and_values() -> None:
     q.pop_due(5.0)
     st = q.stats()
     assert set(st) == {"sent", "lost", "duplicated", "delivered", "reordered", "pending", "delay"}
-    assert set(st["delay"]) == {"count", "mean", "std", "min", "p50", "p90", "p99", "max"}
+    assert set(st["delay"]) == {"count", "n", "mean", "std", "min", "p50", "p90", "p99", "max"}
     assert st["sent"] == 1000 and st["delivered"] + st["pending"] == 1000
-    assert st["delay"]["count"] == st["delivered"] == len(q.delays)
+    assert st["delay"]["count"] == st["delay"]["n"] == st["delivered"] == len(q.delays)
     assert st["delay"]["min"] <= st["delay"]["p50"] <= st["delay"]["p90"] <= st["delay"]["p99"] <= st["delay"]["max"]
 
 
-def test_delay_summary_matches_numpy() -> None:
+def test_the_one_distribution_summary() -> None:
+    """protocol.stats.distribution: what the plant's status, the results' timing and the benchmarks report."""
     np = pytest.importorskip("numpy")
-    xs = [0.3, 0.1, 0.2, 0.5, 0.4, 0.9, 0.05]
-    st = delay_summary(xs)
-    assert st["mean"] == pytest.approx(np.mean(xs))
-    assert st["std"] == pytest.approx(np.std(xs))
+    xs = [0.3, 0.1, None, 0.2, 0.5, 0.4, 0.9, 0.05]
+    st = distribution(xs)
+    clean = [x for x in xs if x is not None]
+    assert list(st) == ["n", "mean", "std", "min", "p50", "p90", "p99", "max"]
+    assert st["n"] == 7 and st["min"] == 0.05 and st["max"] == 0.9
+    assert st["mean"] == pytest.approx(np.mean(clean))
+    assert st["std"] == pytest.approx(np.std(clean))
     for k, p in (("p50", 50), ("p90", 90), ("p99", 99)):
-        assert st[k] == pytest.approx(np.percentile(xs, p))
+        assert st[k] == pytest.approx(np.percentile(clean, p))
+    assert distribution([]) == {"n": 0, "mean": None, "std": None, "min": None, "p50": None, "p90": None, "p99": None, "max": None}
+    assert set(distribution(clean, (50, 99.9))) == {"n", "mean", "std", "min", "p50", "p999", "max"}
 
 
 # ----------------------------------------------------------------------------- validation

@@ -84,7 +84,7 @@ def test_short_realtime_run_tracks_and_reports_timing(free_port, subprocess_env,
     assert res["metrics"]["rms"]["theta"] < 0.39  # below the initial heading error pi/8
     # every accepted odometry's receive time was kept: received after the plant published it (one host's monotonic clock)
     transport = res["timing"]["odom_transport"]
-    assert transport["n"] >= 70 and transport["p50"] > 0.0
+    assert transport["n"] >= 70 and transport["min"] > 0.0
     assert set(res["versions"]) >= {"snpid", "eclipse-zenoh", "numpy", "msgpack"}
     print("realtime timing:", json.dumps(res["timing"]))  # reported, not asserted
 

@@ -76,6 +76,7 @@ def make_run(n: int, *, wall: bool = True, first_without_odometry: bool = True) 
                 stale=(k == 0 and first_without_odometry), odom_seq=k - 1,
                 odom_age=None if (k == 0 and first_without_odometry) else 0.0004 + 1e-5 * (k % 7),
                 cmd_latency=0.0007 if k % 2 == 1 else None,
+                odom_transport=None if k == 0 else 0.0003 + 1e-6 * (k % 3),
                 lateness=0.00012 + 1e-5 * (k % 5), wall=(w0 + t) if wall else None,
                 extra={"injected_delay_ms": 20.0 if k >= n // 2 else 0.0, "odom_dropped": float(k // 10)},
             )
@@ -109,6 +110,7 @@ def expected_rows(recs: list[TickRecord], *, with_path: bool) -> dict[str, int]:
         "/timing/lateness_ms": sum(r.lateness is not None for r in recs),
         "/timing/odom_age_ms": sum(r.odom_age is not None for r in recs),
         "/timing/cmd_latency_ms": sum(r.cmd_latency is not None for r in recs),
+        "/timing/odom_transport_ms": sum(r.odom_transport is not None for r in recs),
         "/extra/injected_delay_ms": n,
         "/extra/odom_dropped": n,
     })

@@ -31,13 +31,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from paper_sim import PUBLISHED  # noqa: E402
 from snpid.plant_sim.youbot import YoubotPlant  # noqa: E402
-from snpid.protocol.robot import geometry  # noqa: E402
+from snpid.protocol.robot import AXES, geometry  # noqa: E402
 from snpid.service.controllers import CONTROLLERS  # noqa: E402
 from snpid.service.driver import run_lockstep  # noqa: E402
 from snpid.service.options import ControllerOptions, build_loop  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "results"
-AX = ("x", "y", "theta")
 SEEDS = range(10)
 # Best-fitting durations (docs/analysis/paper_fit.py duration): theta of the PID rows
 FIT_D = {"sinusoid": 82.0, "rose": 76.0}
@@ -55,8 +54,8 @@ def run(scenario, controller, seed=0, params=None, duration=None):
     plant = YoubotPlant(geometry(s.geometry), seed=0, watchdog=None)
     run_lockstep(loop, s.steps, s.period, plant.lockstep_step)
     m = loop.metrics()
-    r = np.array([m["rms"][a] for a in AX], dtype=float)
-    d = np.array([m["mad"][a] for a in AX], dtype=float)
+    r = np.array([m["rms"][a] for a in AXES], dtype=float)
+    d = np.array([m["mad"][a] for a in AXES], dtype=float)
     xy_max = 10.0 if scenario == "trapezoid" else 1.0
     failed = (not np.all(np.isfinite(r))) or bool(r[2] > 1.0) or bool(max(r[0], r[1]) > xy_max)
     return r, d, failed, loop

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[2]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from snpid.protocol.robot import integrate_twist  # noqa: E402
+from snpid.protocol.robot import integrate_twist, wrap_angle  # noqa: E402
 from snpid.service import scenarios as S  # noqa: E402
 
 T = 0.05
@@ -188,7 +188,7 @@ def simulate(cfg: Cfg, ctrls) -> dict[str, np.ndarray]:
         rx, ry, rth = ref[j]
         ux = ctrls[0].step(rx, x)
         uy = ctrls[1].step(ry, y)
-        uth = ctrls[2].step(th + _wrap(rth - th), th) if cfg.wrap else ctrls[2].step(rth, th)
+        uth = ctrls[2].step(th + wrap_angle(rth - th), th) if cfg.wrap else ctrls[2].step(rth, th)
         us.append((ux, uy, uth))
         tj = {"theta": th, "theta_r": rth, "zero": 0.0, "printed": th}[cfg.jmode]
         rows = _j_rows(tj, k, cfg.jmode == "printed")
@@ -210,10 +210,6 @@ def simulate(cfg: Cfg, ctrls) -> dict[str, np.ndarray]:
             raise ValueError(cfg.plant)
         poses.append(pose)
     return {"t": np.arange(n + 1) * T, "ref": ref, "pose": np.array(poses), "u": np.array(us).reshape(-1, 3), "wrap": cfg.wrap}
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 # ---------------------------------------------------------------------------- metrics
@@ -245,7 +241,7 @@ def errors(run: dict[str, np.ndarray], samples: str = "pre", steps: int | None =
         raise ValueError(samples)
     if run.get("wrap", True):
         e = e.copy()
-        e[:, 2] = (e[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
+        e[:, 2] = wrap_angle(e[:, 2])
     return e
 
 

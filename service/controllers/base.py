@@ -12,7 +12,7 @@ import math
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar, Mapping
 
-AXES: tuple[str, str, str] = ("x", "y", "theta")
+from snpid.protocol.robot import AXES  # noqa: F401 - the axes' one home; re-exported with the controllers
 
 
 class NonFiniteInput(ValueError):

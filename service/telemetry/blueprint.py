@@ -71,6 +71,7 @@ def default_blueprint(meta: RunMeta | Mapping[str, Any] | None = None, *, active
         ts("timing/lateness_ms", "loop lateness [ms]"),
         ts("timing/odom_age_ms", "odometry age [ms]"),
         ts("timing/cmd_latency_ms", "command latency [ms]"),
+        ts("timing/odom_transport_ms", "odometry transport (received - sent) [ms]"),
         ts("", "stale ticks, telemetry drops", ["/timing/stale", "/timing/telemetry_dropped"]),
         ts("extra", "injected delays, drop counters"),
         grid_columns=3,

@@ -116,6 +116,8 @@ class RowBuilder:
             add(("timing/odom_age_ms", "scalars", (1e3 * float(r.odom_age),)))
         if r.cmd_latency is not None:
             add(("timing/cmd_latency_ms", "scalars", (1e3 * float(r.cmd_latency),)))
+        if r.odom_transport is not None:
+            add(("timing/odom_transport_ms", "scalars", (1e3 * float(r.odom_transport),)))
         add(("timing/stale", "scalars", (1.0 if r.stale else 0.0,)))
         for k, v in r.extra.items():
             try:
