@@ -11,8 +11,9 @@ Schema ``snpid.results`` version 1 (``docs/results-schema.md`` documents every f
 ``latency``           the injected model per direction (``command``, ``odometry``)
 ``metrics``           ``rms``/``mad``/``mad_about_mean``/``max_abs``/``overshoot``/``effort``/
                       ``saturation_time``, each ``{x, y, theta}``; ``samples``
-``timing``            ``loop_lateness`` and ``odom_age`` and ``command_latency`` distributions
-                      (n, mean, p50, p90, p99, max; seconds), ``deadline_misses``, ``wall_duration``
+``timing``            ``loop_lateness``, ``odom_age``, ``odom_transport`` and ``command_latency``
+                      distributions (n, mean, std, min, p50, p90, p99, max; seconds),
+                      ``deadline_misses``, ``wall_duration``
 ``applied_delays``    what the plant's delivery queues actually applied, per direction
 ``counters``          ``controller`` and ``plant`` counters
 ``versions``          package versions

@@ -174,3 +174,9 @@ def test_to_argv_parses_back_to_the_same_options(cmd, odom, wheel_limit, motor_l
         seed=seed, mode=mode, initial_pose=pose, status_out=Path("/tmp/x y/status.json"),
     )
     assert parse_args(options.to_argv()) == options
+
+
+def test_every_plant_option_is_documented_in_docs_plant_md() -> None:
+    text = (REPO_ROOT / "docs" / "plant.md").read_text()
+    missing = [row.flag.partition("/")[0] for row in PLANT_SESSION_OPTIONS + PLANT_OPTIONS + PLANT_PROCESS_OPTIONS if f"`{row.flag.partition('/')[0]}" not in text]
+    assert not missing, f"docs/plant.md does not document {missing}"
