@@ -107,7 +107,11 @@ def drive(
             link.start(tick.now)
             started = True
         received = link.read(tick.now)
-        cmd, record = loop.tick(tick.now, [o for o, _ in received], [t for _, t in received], lateness=tick.lateness, wall=tick.wall)
+        if received:
+            odometry, times = [o for o, _ in received], [t for _, t in received]
+        else:
+            odometry = times = ()
+        cmd, record = loop.tick(tick.now, odometry, times, lateness=tick.lateness, wall=tick.wall)
         try:
             link.write(cmd, tick.until)
         finally:

@@ -19,20 +19,19 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
-from typing import Callable, Iterator
+from typing import Callable, Iterator, NamedTuple
 
 from snpid.protocol.stats import distribution
 
 
-@dataclass(frozen=True, slots=True)
-class Tick:
+class Tick(NamedTuple):
     """One control tick as a schedule hands it out.
 
     ``k``: the tick's index (a deadline's, in real time); ``now``: the clock reading the loop
     uses (simulated ``k * period``, or the monotonic wake-up); ``until``: when the next tick is
     due (what a lockstep plant advances to); ``lateness``: wake-up minus deadline, s, and
-    ``wall``: the monotonic wake-up (real time only).
+    ``wall``: the monotonic wake-up (real time only). A named tuple: one is made per tick, and
+    a frozen dataclass costs about four times as much to build.
     """
 
     k: int
