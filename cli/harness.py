@@ -47,7 +47,7 @@ class InProcessLink(LockstepLink):
         self.model = model
         self.true_poses = true_poses
 
-    def read(self, now: float) -> list[Received]:
+    def read(self, now: float) -> Received:
         if self.true_poses is not None:
             self.true_poses.append(self.model.true_pose)
         return super().read(now)

@@ -4,8 +4,8 @@ As ros2_control's controller manager drives its hardware interfaces' ``read()`` 
 around the controllers' ``update()``, :func:`drive` runs every control tick the same way::
 
     for tick in schedule:                        # the clock: simulated time or absolute deadlines
-        received = link.read(tick.now)           # odometry delivered since the last tick, with receive times
-        cmd, record = loop.tick(tick.now, ...)   # the pure control tick (snpid.service.loop)
+        odometry, received = link.read(tick.now) # odometry delivered since the last tick, and when each came
+        cmd, record = loop.tick(tick.now, odometry, received, lateness=tick.lateness)  # the pure tick
         link.write(cmd, tick.until)              # the command out; a lockstep plant advances to `until`
 
 A :class:`PlantLink` is everything the loop knows of the plant: it owns the transport, the
@@ -24,7 +24,7 @@ Nothing here reads a clock or touches the network.
 
 from __future__ import annotations
 
-from typing import Callable, Iterable, Protocol
+from typing import Callable, Iterable, Protocol, Sequence
 
 from snpid.protocol.messages import Odometry, StepReply, StepRequest, WheelCommand
 from snpid.service.loop import ControlLoop
@@ -32,7 +32,9 @@ from snpid.service.records import TickRecord
 from snpid.service.scheduler import LockstepSchedule, Tick
 
 StepFn = Callable[[StepRequest], StepReply]
-Received = tuple[Odometry, float]  # an odometry message and when it was received (the link's clock)
+# What a read returns: the odometry delivered since the last read, and when each message was
+# received (the link's clock), two sequences of one length: the loop takes them as they are.
+Received = tuple[Sequence[Odometry], Sequence[float]]
 
 
 class PlantLost(RuntimeError):
@@ -49,8 +51,8 @@ class PlantLink(Protocol):
     def start(self, t0: float) -> None:
         """The run begins at clock time ``t0`` (a lockstep plant samples its first odometry)."""
 
-    def read(self, now: float) -> list[Received]:
-        """The odometry delivered since the last read, each with its receive time; raises PlantLost."""
+    def read(self, now: float) -> Received:
+        """The odometry delivered since the last read and its receive times; raises PlantLost."""
 
     def write(self, command: WheelCommand, until: float) -> None:
         """Send the tick's command; ``until`` is when the next tick is due. Raises PlantLost."""
@@ -74,9 +76,9 @@ class LockstepLink:
         self._seq = 0
         self._delivered = self._step(StepRequest(seq=0, t=t0, until=t0, command=None)).odometry
 
-    def read(self, now: float) -> list[Received]:
+    def read(self, now: float) -> Received:
         delivered, self._delivered = self._delivered, ()
-        return [(o, o.sent) for o in delivered]
+        return delivered, [o.sent for o in delivered]
 
     def write(self, command: WheelCommand, until: float) -> None:
         self._seq += 1
@@ -97,23 +99,18 @@ def drive(
     the tick happened). ``should_stop`` is asked before each tick. PlantLost propagates.
     """
     ticks = iter(schedule)
+    read, update, write = link.read, loop.tick, link.write
     done = 0
-    started = False
     while should_stop is None or not should_stop():
         tick = next(ticks, None)
         if tick is None:
             break
-        if not started:
+        if done == 0:
             link.start(tick.now)
-            started = True
-        received = link.read(tick.now)
-        if received:
-            odometry, times = [o for o, _ in received], [t for _, t in received]
-        else:
-            odometry = times = ()
-        cmd, record = loop.tick(tick.now, odometry, times, lateness=tick.lateness, wall=tick.wall)
+        odometry, received = read(tick.now)
+        cmd, record = update(tick.now, odometry, received, lateness=tick.lateness, wall=tick.wall)
         try:
-            link.write(cmd, tick.until)
+            write(cmd, tick.until)
         finally:
             done += 1
             if on_tick is not None:

@@ -161,22 +161,24 @@ class RealtimeZenohLink(ZenohLink):
     def ready(self) -> bool:
         return self._alive.is_set() and bool(self._inbox)
 
-    def read(self, now: float) -> list[Received]:
+    def read(self, now: float) -> Received:
         self.check_alive(f"t = {now - self.t0:.2f} s")
-        out: list[Received] = []
+        odometry: list[msg.Odometry] = []
+        received: list[float] = []
         inbox = self._inbox
         while inbox:
             payload, t_rx = inbox.popleft()
             try:
-                out.append((msg.decode_odometry(payload), t_rx))
+                odometry.append(msg.decode_odometry(payload))
             except msg.MessageError as err:
                 self._reject("odometry", err)
                 continue
+            received.append(t_rx)
             self._last_rx = t_rx
         last = self._last_rx
         if last is not None and now - last > self.silence:
             raise PlantLost(f"plant lost: no odometry for {now - last:.2f} s (plant timeout {self.plant_timeout:g} s) at t = {now - self.t0:.2f} s")
-        return out
+        return odometry, received
 
     def write(self, command: msg.WheelCommand, until: float) -> None:
         self._publisher.put(msg.encode(command))

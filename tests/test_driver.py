@@ -39,10 +39,10 @@ class Recording:
     def start(self, t0: float) -> None:
         self.calls.append(("start", t0))
 
-    def read(self, now: float) -> list[tuple[Odometry, float]]:
+    def read(self, now: float) -> tuple[list[Odometry], list[float]]:
         self.calls.append(("read", now))
         k = sum(1 for c in self.calls if c[0] == "read") - 1
-        return [(odom(k, now), now + 0.001)]
+        return [odom(k, now)], [now + 0.001]
 
     def write(self, command: WheelCommand, until: float) -> None:
         self.calls.append(("write", command.seq, command.sent, until))
@@ -135,6 +135,6 @@ def test_a_lockstep_link_over_a_step_function_is_a_plant_link() -> None:
     model = build_plant(PlantOptions(mode="lockstep"))
     link = LockstepLink(model.lockstep_step)
     link.start(0.0)
-    got = link.read(0.0)
-    assert len(got) == 1 and got[0][1] == got[0][0].sent == 0.0
-    assert link.read(0.0) == []  # what was read is gone
+    odometry, received = link.read(0.0)
+    assert len(odometry) == 1 and received == [odometry[0].sent] == [0.0]
+    assert link.read(0.0) == ((), [])  # what was read is gone
