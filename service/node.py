@@ -154,39 +154,35 @@ class ControllerNode:
 
     def _drive(self, loop: ControlLoop, link: ZenohLink, scenario: Scenario) -> dict[str, Any]:
         """The run itself: the driver on the mode's schedule; returns the schedule's timing report."""
+        realtime = self.options.mode == "realtime"
+        if realtime:
+            sched = DeadlineScheduler(scenario.period, start=time.monotonic() + scenario.period)
+            loop.reset(t_start=sched.start)
+            schedule: Any = sched.run(scenario.steps)
+            self._report = sched.report
+        else:
+            lockstep = LockstepSchedule(scenario.period, scenario.steps)
+            schedule = lockstep
+            self._report = lockstep.report
         user_tick = self.on_tick
-        if self.options.mode != "realtime":
-            schedule = LockstepSchedule(scenario.period, scenario.steps)
-            self._report = schedule.report
 
-            def on_tick(record: TickRecord) -> None:
-                if user_tick is not None:
-                    user_tick(record)
-                self._progress(record)
-
-            drive(loop, link, schedule, on_tick=on_tick, should_stop=self.stop.is_set)
-            return schedule.report()
-
-        sched = DeadlineScheduler(scenario.period, start=time.monotonic() + scenario.period)
-        self._report = sched.report
-        loop.reset(t_start=sched.start)
-
-        def on_realtime_tick(record: TickRecord) -> None:
+        def on_tick(record: TickRecord) -> None:
             if user_tick is not None:
                 user_tick(record)
             self._progress(record)
-            if record.step % 20 == 0 and sched.time_left() > 0.005:
+            if realtime and record.step % 20 == 0 and sched.time_left() > 0.005:
                 gc.collect(0)  # young generation only, in the slack after a tick
 
-        gc.collect()
         gc_was_enabled = gc.isenabled()
-        gc.disable()
+        if realtime:  # no collector pause inside a tick: collect now, then only in the slack
+            gc.collect()
+            gc.disable()
         try:
-            drive(loop, link, sched.run(scenario.steps), on_tick=on_realtime_tick, should_stop=self.stop.is_set)
+            drive(loop, link, schedule, on_tick=on_tick, should_stop=self.stop.is_set)
         finally:
             if gc_was_enabled:
                 gc.enable()
-        return sched.report()
+        return self._report()
 
 
 def install_signal_handlers(node: ControllerNode) -> None:

@@ -41,12 +41,16 @@ class Tick(NamedTuple):
     wall: float | None = None
 
 
+def _check_period(period: float) -> None:
+    if not (period > 0 and math.isfinite(period)):
+        raise ValueError(f"period must be > 0, got {period}")
+
+
 class LockstepSchedule:
     """``steps`` ticks at ``t = k * period`` in simulated time."""
 
     def __init__(self, period: float, steps: int) -> None:
-        if not (period > 0 and math.isfinite(period)):
-            raise ValueError(f"period must be > 0, got {period}")
+        _check_period(period)
         self.period = period
         self.steps = steps
         self.ticks = 0
@@ -85,8 +89,7 @@ class DeadlineScheduler:
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
-        if not (period > 0 and math.isfinite(period)):
-            raise ValueError(f"period must be > 0, got {period}")
+        _check_period(period)
         self.period = period
         self.clock = clock
         self.sleep = sleep
