@@ -31,6 +31,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from snpid.protocol.stats import distribution
+
 from snpid.cli.harness import plant_options_for
 from snpid.plant_sim.batch import BatchPlant, plant_schedule
 from snpid.plant_sim.batch import unsupported as plant_unsupported
@@ -184,22 +186,8 @@ def _plain(obj: Any) -> Any:
 
 
 def fast_delay_summary(delays: np.ndarray) -> dict[str, float | int | None]:
-    """``snpid.plant_sim.latency.delay_summary`` of an array, computed the same way without a Python loop per value."""
-    n = int(delays.size)
-    if n == 0:
-        return {"count": 0, "mean": None, "std": None, "min": None, "p50": None, "p90": None, "p99": None, "max": None}
-    s = np.sort(delays)
-    listed = s.tolist()
-    mean = math.fsum(listed) / n
-    var = math.fsum(((s - mean) ** 2).tolist()) / n
-
-    def q(p: float) -> float:
-        pos = p * (n - 1)
-        lo = int(math.floor(pos))
-        hi = min(lo + 1, n - 1)
-        return listed[lo] + (listed[hi] - listed[lo]) * (pos - lo)
-
-    return {"count": n, "mean": mean, "std": math.sqrt(var), "min": listed[0], "p50": q(0.5), "p90": q(0.9), "p99": q(0.99), "max": listed[-1]}
+    """The plant's applied-delay summary (``DeliveryQueue.stats()["delay"]``) of an array, without a Python loop per value."""
+    return {"count": int(delays.size), **distribution(delays)}
 
 
 # ----------------------------------------------------------------------------- the zero-latency API

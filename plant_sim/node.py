@@ -17,7 +17,7 @@ Zenoh I/O (keys from ``snpid.protocol.keys``, robot id ``--robot``)
 
 Real time (``mode="realtime"``): the model clock is ``time.monotonic()``. The
 main loop drains received commands (strict decoding; a bad payload is counted
-by its error code and logged, rate-limited), advances the model to now,
+by its error code and logged: the first 5 of each code, then one in 100), advances the model to now,
 publishes the odometry due (``sent`` is the actual publish time) and sleeps
 until the next model event or a new message.
 
@@ -34,249 +34,36 @@ the session is closed, exit code 0.
 
 from __future__ import annotations
 
-import argparse
 import collections
 import dataclasses
 import json
 import logging
-import math
 import os
 import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from snpid.protocol import messages as msg
 from snpid.protocol import zenoh_log
-from snpid.protocol.keys import DEFAULT_ROBOT, Keys, check_robot_id
-from snpid.protocol.robot import PRESETS, Geometry, geometry as geometry_preset
-from snpid.protocol.session import LOOPBACK, SessionConfig, endpoint
+from snpid.protocol.keys import Keys
+from snpid.protocol.options import UsageError, one_line, run_cli, with_options
+from snpid.protocol.ratelimit import RateLimitedLog
+from snpid.protocol.session import endpoint
 
-from .latency import JITTER_DISTS, LatencyModel, parse_duration, per_direction
-from .youbot import YoubotPlant
+from .options import PLANT_OPTIONS, PLANT_PROCESS_OPTIONS, PLANT_SESSION_OPTIONS, PlantOptions, build_plant, plant_options
 
 log = logging.getLogger("snpid.plant")
 
-MODES = ("realtime", "lockstep")
-LOG_LEVELS = ("debug", "info", "warning", "error")
-DEFAULT_PORT = 7447
 # Longest simulated time one lockstep step may advance: a step to t = 1e7 s would keep the
 # plant integrating for hours, deaf to everything (a controller steps one period, 0.05 s).
 MAX_STEP_SPAN = 10.0  # s
 
 
-@dataclass(frozen=True)
-class PlantOptions:
-    """Everything a plant process is configured with. Validated on construction (ValueError).
-
-    Durations are seconds; ``watchdog`` 0 (or None, stored as 0) disables the watchdog;
-    ``odom_noise`` is the sigma of the x/y noise (m) and, unless
-    ``odom_noise_theta`` is given, of theta (rad); ``wheel_limit`` None keeps the
-    preset's limit (``math.inf`` for none).
-    """
-
-    robot: str = DEFAULT_ROBOT
-    port: int = DEFAULT_PORT
-    host: str = LOOPBACK
-    zenoh_config: Path | None = None
-    geometry: str = "youbot"
-    wheel_limit: float | None = None
-    motor_lag: float = 0.0
-    odom_noise: float = 0.0
-    odom_noise_theta: float | None = None
-    quantize_rpm: bool = False
-    encoder_ticks: bool = False
-    watchdog: float | None = 0.2
-    odom_rate: float = 20.0
-    cmd_latency: LatencyModel = field(default_factory=LatencyModel)
-    odom_latency: LatencyModel = field(default_factory=LatencyModel)
-    seed: int = 0
-    mode: str = "realtime"
-    log_level: str = "info"
-    status_out: Path | None = None
-    initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-    def __post_init__(self) -> None:
-        check_robot_id(self.robot)
-        endpoint(self.port, self.host)  # validates the port
-        if self.geometry not in PRESETS:
-            raise ValueError(f"unknown geometry preset {self.geometry!r}; choose one of {', '.join(PRESETS)}")
-        if self.wheel_limit is not None and (isinstance(self.wheel_limit, bool) or not (self.wheel_limit > 0.0)):
-            raise ValueError(f"wheel limit must be > 0 rad/s (or inf), got {self.wheel_limit!r}")
-        for name in ("motor_lag", "odom_noise"):
-            _nonneg(name, getattr(self, name))
-        if self.odom_noise_theta is not None:
-            _nonneg("odom_noise_theta", self.odom_noise_theta)
-        if self.watchdog is None:  # one spelling of "disabled"
-            object.__setattr__(self, "watchdog", 0.0)
-        else:
-            if isinstance(self.watchdog, bool) or not isinstance(self.watchdog, (int, float)) or math.isnan(self.watchdog) or self.watchdog < 0.0:
-                raise ValueError(f"watchdog must be >= 0 s (0 disables it), got {self.watchdog!r}")
-        if isinstance(self.odom_rate, bool) or not isinstance(self.odom_rate, (int, float)) or not (math.isfinite(self.odom_rate) and self.odom_rate > 0.0):
-            raise ValueError(f"odometry rate must be a finite number > 0 Hz, got {self.odom_rate!r}")
-        for name in ("cmd_latency", "odom_latency"):
-            if not isinstance(getattr(self, name), LatencyModel):
-                raise ValueError(f"{name} must be a LatencyModel, got {type(getattr(self, name)).__name__}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
-        if self.log_level not in LOG_LEVELS:
-            raise ValueError(f"log level must be one of {', '.join(LOG_LEVELS)}, got {self.log_level!r}")
-
-    def replace(self, **changes: Any) -> "PlantOptions":
-        """A validated copy with some fields changed."""
-        return dataclasses.replace(self, **changes)
-
-    def resolved_geometry(self) -> Geometry:
-        """The geometry preset with the wheel limit override applied."""
-        g = geometry_preset(self.geometry)
-        return g if self.wheel_limit is None else g.with_limit(float(self.wheel_limit))
-
-    @property
-    def odom_period(self) -> float:
-        return 1.0 / self.odom_rate
-
-    def session_config(self) -> SessionConfig:
-        return SessionConfig.plant(self.port, self.host, self.zenoh_config)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain types (JSON/msgpack), inf as None."""
-        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        d["cmd_latency"] = self.cmd_latency.to_dict()
-        d["odom_latency"] = self.odom_latency.to_dict()
-        for k in ("zenoh_config", "status_out"):
-            d[k] = None if d[k] is None else str(d[k])
-        if d["wheel_limit"] is not None and math.isinf(d["wheel_limit"]):
-            d["wheel_limit"] = "inf"
-        return d
-
-    def to_argv(self) -> list[str]:
-        """Command-line flags for ``python -m snpid.plant_sim`` that parse back to exactly these options."""
-        argv = ["--robot", self.robot, "--port", str(self.port), "--host", self.host, "--geometry", self.geometry]
-        if self.zenoh_config is not None:
-            argv += ["--zenoh-config", str(self.zenoh_config)]
-        if self.wheel_limit is not None:
-            argv += ["--wheel-limit", repr(float(self.wheel_limit))]
-        argv += ["--motor-lag", _secs(self.motor_lag)]
-        noise = repr(float(self.odom_noise)) + ("" if self.odom_noise_theta is None else "," + repr(float(self.odom_noise_theta)))
-        argv += ["--odom-noise", noise]
-        if self.quantize_rpm:
-            argv.append("--quantize-rpm")
-        if self.encoder_ticks:
-            argv.append("--encoder-ticks")
-        argv += ["--watchdog", _secs(self.watchdog), "--odom-rate", repr(float(self.odom_rate))]
-        argv += ["--cmd-impairment", format_impairment(self.cmd_latency), "--odom-impairment", format_impairment(self.odom_latency)]
-        argv += ["--seed", str(self.seed), "--mode", self.mode, "--log-level", self.log_level]
-        if self.status_out is not None:
-            argv += ["--status-out", str(self.status_out)]
-        if tuple(self.initial_pose) != (0.0, 0.0, 0.0):
-            argv += ["--initial-pose", ",".join(repr(float(v)) for v in self.initial_pose)]
-        return argv
-
-
-def _nonneg(name: str, value: Any) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0.0:
-        raise ValueError(f"{name.replace('_', ' ')} must be a finite number >= 0, got {value!r}")
-
-
-def _secs(x: float) -> str:
-    return f"{float(x)!r}s"
-
-
-# ----------------------------------------------------------------------------- impairment specs
-_DURATION_FIELDS = ("delay", "jitter")
-_SPEC_ALIASES = {"dist": "jitter_dist", "p_enter": "burst_p_enter", "p_exit": "burst_p_exit", "burst_enter": "burst_p_enter", "burst_exit": "burst_p_exit", "shape": "pareto_shape"}
-
-
-def format_impairment(model: LatencyModel) -> str:
-    """``delay=0.05s,jitter=...`` — every field, exact (see :func:`parse_impairment`)."""
-    parts = []
-    for f in dataclasses.fields(model):
-        v = getattr(model, f.name)
-        if f.name in _DURATION_FIELDS:
-            parts.append(f"{f.name}={_secs(v)}")
-        elif isinstance(v, bool):
-            parts.append(f"{f.name}={'true' if v else 'false'}")
-        elif isinstance(v, str):
-            parts.append(f"{f.name}={v}")
-        else:
-            parts.append(f"{f.name}={float(v)!r}")
-    return ",".join(parts)
-
-
-def parse_impairment(text: str, base: LatencyModel | None = None) -> LatencyModel:
-    """A ``key=value,...`` latency spec on top of ``base``: keys are LatencyModel fields
-    (aliases ``dist``, ``p_enter``, ``p_exit``, ``shape``); ``delay``/``jitter`` take durations
-    (bare number = ms); ``reorder`` true/false. Raises ValueError naming the bad item."""
-    values = (base or LatencyModel()).to_dict()
-    for item in filter(None, (s.strip() for s in text.split(","))):
-        key, sep, raw = item.partition("=")
-        key = _SPEC_ALIASES.get(key.strip(), key.strip())
-        raw = raw.strip()
-        if not sep or key not in values:
-            raise ValueError(f"invalid impairment item {item!r}: expected KEY=VALUE with KEY one of {', '.join(values)}")
-        if key in _DURATION_FIELDS:
-            values[key] = parse_duration(raw)
-        elif key == "jitter_dist":
-            values[key] = raw
-        elif key == "reorder":
-            if raw.lower() not in ("true", "false", "1", "0", "yes", "no"):
-                raise ValueError(f"invalid impairment item {item!r}: reorder must be true or false")
-            values[key] = raw.lower() in ("true", "1", "yes")
-        else:
-            try:
-                values[key] = float(raw)
-            except ValueError:
-                raise ValueError(f"invalid impairment item {item!r}: {raw!r} is not a number") from None
-    return LatencyModel(**values)
-
-
-# ----------------------------------------------------------------------------- the model
-def build_plant(options: PlantOptions, t0: float = 0.0) -> YoubotPlant:
-    """The pure plant model for these options (what both the node and the in-process harness run)."""
-    theta = options.odom_noise if options.odom_noise_theta is None else options.odom_noise_theta
-    return YoubotPlant(
-        options.resolved_geometry(),
-        motor_lag=options.motor_lag,
-        odom_noise_xy=options.odom_noise,
-        odom_noise_theta=theta,
-        quantize_rpm=options.quantize_rpm,
-        encoder_ticks=options.encoder_ticks,
-        watchdog=options.watchdog,
-        odom_period=options.odom_period,
-        initial_pose=tuple(options.initial_pose),
-        cmd_latency=options.cmd_latency,
-        odom_latency=options.odom_latency,
-        seed=options.seed,
-        t0=t0,
-    )
-
-
 # ----------------------------------------------------------------------------- the node
 _CMD, _STATUS, _RESET, _STEP, _CONTROLLER = "cmd", "status", "reset", "step", "controller"
-
-
-class _RateLimitedWarnings:
-    """The first warning per code at once, then at most one summary per ``interval`` s."""
-
-    def __init__(self, interval: float = 5.0) -> None:
-        self.interval = interval
-        self._last: dict[str, float] = {}
-        self._suppressed: dict[str, int] = collections.Counter()
-
-    def warn(self, code: str, text: str, now: float) -> None:
-        last = self._last.get(code)
-        if last is None or now - last >= self.interval:
-            extra = self._suppressed.pop(code, 0)
-            more = f" (and {extra} more since the last report)" if extra else ""
-            log.warning("%s%s", text, more)
-            self._last[code] = now
-        else:
-            self._suppressed[code] += 1
 
 
 class PlantNode:
@@ -289,7 +76,7 @@ class PlantNode:
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._inbox: collections.deque[tuple[str, Any, float]] = collections.deque()
-        self._warnings = _RateLimitedWarnings()
+        self._badlog = RateLimitedLog(log)
         self.started = time.monotonic()
         self.plant = build_plant(options, t0=self.started if options.mode == "realtime" else 0.0)
         self.counters: collections.Counter[str] = collections.Counter()
@@ -340,7 +127,7 @@ class PlantNode:
             cmd = msg.decode_wheel_cmd(payload)
         except msg.MessageError as err:
             self.plant.count_rejected(err.code)
-            self._warnings.warn(err.code, f"rejected wheel command ({err.code}): {err}", t_rx)
+            self._badlog(f"wheel_cmd:{err.code}", f"rejected wheel command ({err.code}): {err}")
             return
         self.plant.receive_command(cmd, t_rx)
 
@@ -388,7 +175,7 @@ class PlantNode:
         if kind in (_STATUS, _RESET) and query.payload is not None and len(query.payload.to_bytes()) > 0:
             # these take no request: a payload is someone else's message or garbage; never act on it
             self.query_rejected[kind] += 1
-            self._warnings.warn("query:" + kind, f"rejected {kind} query with a {len(query.payload.to_bytes())}-byte payload ({kind} takes none)", time.monotonic())
+            self._badlog(f"query:{kind}", f"rejected {kind} query with a {len(query.payload.to_bytes())}-byte payload ({kind} takes none)")
             self._reply_err(query, f"malformed: {kind} takes no payload")
             return
         if kind == _STATUS:
@@ -411,7 +198,7 @@ class PlantNode:
                 reply = self.plant.lockstep_step(request)
             except msg.MessageError as err:
                 self.step_rejected[err.code] += 1
-                self._warnings.warn("step:" + err.code, f"rejected step request ({err.code}): {err}", time.monotonic())
+                self._badlog(f"step:{err.code}", f"rejected step request ({err.code}): {err}")
                 self._reply_err(query, f"{err.code}: {err}")
                 return
             except ValueError as err:
@@ -564,197 +351,57 @@ def run_plant(options: PlantOptions, stop_event: threading.Event | None = None) 
 
 
 # ----------------------------------------------------------------------------- command line
-class UsageError(Exception):
-    """A bad command-line value: one line, exit code 2."""
+@with_options(session=PLANT_SESSION_OPTIONS, plant=PLANT_OPTIONS, process=PLANT_PROCESS_OPTIONS)
+def plant_command(*, session: dict[str, Any], plant: dict[str, Any], process: dict[str, Any]) -> None:
+    """Run the emulated youBot base: wheel commands in, odometry out, over Zenoh.
+
+    Listens on tcp/HOST:PORT (loopback by default; --zenoh-config replaces the whole session configuration), takes wheel commands on snpid/ROBOT/base/wheel_cmd with the driver's limits and command watchdog, publishes odometry on snpid/ROBOT/base/odometry, answers the status and reset queries, and injects the network impairment into both directions. In lockstep mode the plant owns simulated time: only sim/step queries advance it.
+
+    Durations take a unit (50ms, 0.2s, 250us); a bare number is milliseconds.
+
+    Exit codes: 0 after SIGINT/SIGTERM, 1 if the Zenoh session cannot be opened, 2 bad arguments.
+    """
+    options = parse_values(session, plant, process)
+    logging.basicConfig(level=options.log_level.upper(), stream=sys.stderr, format="%(asctime)s plant[%(process)d] %(levelname)s %(message)s")
+    zenoh_log.install(options.zenoh_config)  # RUST_LOG, and Zenoh's refusals and denials counted (issue 18)
+    raise SystemExit(run_plant(options))
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise UsageError(message)
-
-
-def _duration_arg(flag: str):
-    def parse(text: str) -> float:
-        try:
-            return parse_duration(text)
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-
-    parse.__name__ = flag
-    return parse
-
-
-def _number_arg(what: str, *, lo: float = -math.inf, lo_open: bool = False, hi: float = math.inf, allow_inf: bool = False):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"invalid {what} {text!r}: not a number") from None
-        if math.isnan(value) or (math.isinf(value) and not allow_inf) or value < lo or (lo_open and value == lo) or value > hi:
-            raise argparse.ArgumentTypeError(f"invalid {what} {text!r}: out of range")
-        return value
-
-    parse.__name__ = what
-    return parse
-
-
-def _prob(text: str) -> float:
-    return _number_arg("probability", lo=0.0, hi=1.0)(text)
-
-
-def _port(text: str) -> int:
+def parse_values(session: dict[str, Any], plant: dict[str, Any], process: dict[str, Any]) -> PlantOptions:
+    """The plant command's values as :class:`PlantOptions`; a bad combination is a :class:`UsageError`."""
     try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid port {text!r}: not an integer") from None
-    if not 0 < value < 65536:
-        raise argparse.ArgumentTypeError(f"invalid port {text!r}: must be 1-65535")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid seed {text!r}: not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"invalid seed {text!r}: must be >= 0")
-    return value
-
-
-def _noise(text: str) -> tuple[float, float | None]:
-    parts = text.split(",")
-    if len(parts) > 2:
-        raise argparse.ArgumentTypeError(f"invalid odometry noise {text!r}: expected SIGMA_XY[,SIGMA_THETA]")
-    vals = [_number_arg("odometry noise", lo=0.0)(p) for p in parts]
-    return vals[0], (vals[1] if len(vals) == 2 else None)
-
-
-def build_parser(prog: str = "python -m snpid.plant_sim") -> argparse.ArgumentParser:
-    p = _Parser(
-        prog=prog,
-        description="The emulated youBot base over Zenoh, with injectable latency, jitter and loss. "
-        "Durations take units (50ms, 0.2s, 250us); a bare number is milliseconds.",
-    )
-    p.add_argument("--robot", default=DEFAULT_ROBOT, help="robot id: keys live under snpid/<robot>/ (default %(default)s)")
-    p.add_argument("--port", type=_port, default=DEFAULT_PORT, help="TCP port to listen on (default %(default)s)")
-    p.add_argument("--host", default=LOOPBACK, help="address to listen on (default %(default)s)")
-    p.add_argument("--zenoh-config", type=Path, default=None, help="Zenoh JSON5 config file replacing the loopback default")
-    p.add_argument("--geometry", choices=sorted(PRESETS), default="youbot", help="geometry preset (default %(default)s)")
-    p.add_argument("--wheel-limit", type=_number_arg("wheel limit", lo=0.0, lo_open=True, allow_inf=True), default=None, help="wheel speed limit, rad/s (inf: none; default: the preset's)")
-    p.add_argument("--motor-lag", type=_duration_arg("--motor-lag"), default=0.0, help="first-order motor time constant (default 0: none)")
-    p.add_argument("--odom-noise", type=_noise, default=(0.0, None), help="odometry noise sigma: SIGMA_XY[,SIGMA_THETA] in m[,rad] (default 0)")
-    p.add_argument("--quantize-rpm", action="store_true", help="round wheel setpoints to whole motor rpm, like the driver")
-    p.add_argument("--encoder-ticks", action="store_true", help="read wheel angles in whole encoder ticks")
-    p.add_argument("--watchdog", type=_duration_arg("--watchdog"), default=0.2, help="command timeout; 0 disables it (default 200ms)")
-    p.add_argument("--odom-rate", type=_number_arg("odometry rate", lo=0.0, lo_open=True), default=20.0, help="odometry rate, Hz (default %(default)s)")
-    g = p.add_argument_group("network impairment (both directions unless overridden)")
-    g.add_argument("--latency", type=_duration_arg("--latency"), default=0.0, help="one-way constant delay (default 0)")
-    g.add_argument("--jitter", type=_duration_arg("--jitter"), default=0.0, help="jitter scale (default 0)")
-    g.add_argument("--jitter-dist", choices=JITTER_DISTS, default="uniform", help="uniform: delay +- jitter; normal: sigma = jitter; pareto: heavy tail of scale jitter")
-    g.add_argument("--pareto-shape", type=_number_arg("pareto shape", lo=0.0, lo_open=True), default=3.0, help="tail index of the pareto jitter (default %(default)s)")
-    g.add_argument("--loss", type=_prob, default=0.0, help="independent loss probability per message")
-    g.add_argument("--burst-enter", type=_prob, default=0.0, help="Gilbert-Elliott: P(good -> bad) per message")
-    g.add_argument("--burst-exit", type=_prob, default=0.5, help="Gilbert-Elliott: P(bad -> good) per message (default %(default)s)")
-    g.add_argument("--burst-loss", type=_prob, default=1.0, help="Gilbert-Elliott: loss probability in the bad state (default %(default)s)")
-    g.add_argument("--reorder", action=argparse.BooleanOptionalAction, default=False, help="let jitter reorder messages (default: FIFO)")
-    g.add_argument("--fifo", dest="reorder", action="store_false", help="same as --no-reorder")
-    g.add_argument("--duplicate", type=_prob, default=0.0, help="probability that a message is delivered twice")
-    g.add_argument("--cmd-latency", type=_duration_arg("--cmd-latency"), default=None, help="override the delay of commands (controller -> plant)")
-    g.add_argument("--odom-latency", type=_duration_arg("--odom-latency"), default=None, help="override the delay of odometry (plant -> controller)")
-    g.add_argument("--cmd-impairment", default=None, metavar="SPEC", help="full command-direction model, KEY=VALUE,... (e.g. delay=30ms,jitter=5ms,dist=normal,loss=0.01)")
-    g.add_argument("--odom-impairment", default=None, metavar="SPEC", help="full odometry-direction model, KEY=VALUE,...")
-    p.add_argument("--seed", type=_seed, default=0, help="seed of every random stream (default %(default)s)")
-    p.add_argument("--mode", choices=MODES, default="realtime", help="realtime: wall clock; lockstep: simulated time driven by step queries")
-    p.add_argument("--log-level", choices=LOG_LEVELS, default="info")
-    p.add_argument("--initial-pose", type=_pose, default=(0.0, 0.0, 0.0), metavar="X,Y,THETA", help="where the base and its odometry start, m,m,rad (default 0,0,0)")
-    p.add_argument("--status-out", type=Path, default=None, help="write the final status (JSON, with the raw applied delays) here on exit")
-    return p
-
-
-def _pose(text: str) -> tuple[float, float, float]:
-    parts = text.split(",")
-    try:
-        values = tuple(float(v) for v in parts)
-    except ValueError:
-        values = ()
-    if len(values) != 3 or not all(math.isfinite(v) for v in values):
-        raise argparse.ArgumentTypeError(f"invalid pose {text!r}: expected X,Y,THETA (three finite numbers)")
-    return values  # type: ignore[return-value]
-
-
-def parse_args(argv: list[str] | None = None, prog: str = "python -m snpid.plant_sim") -> PlantOptions:
-    """Command-line flags to validated :class:`PlantOptions`; raises :class:`UsageError`."""
-    ns = build_parser(prog).parse_args(argv)
-    if ns.zenoh_config is not None and not ns.zenoh_config.is_file():
-        raise UsageError(f"--zenoh-config: file not found: {str(ns.zenoh_config)!r}")
-    if ns.zenoh_config is not None:
-        try:
-            import zenoh
-
-            zenoh.Config.from_file(str(ns.zenoh_config))
-        except Exception as exc:  # noqa: BLE001 - Zenoh's parse errors are multi-line: keep one line
-            raise UsageError(f"--zenoh-config: {str(ns.zenoh_config)!r} is not a valid Zenoh configuration: {' '.join(str(exc).split())[:300]}") from None
-    try:
-        common = LatencyModel(
-            delay=ns.latency,
-            jitter=ns.jitter,
-            jitter_dist=ns.jitter_dist,
-            loss=ns.loss,
-            burst_p_enter=ns.burst_enter,
-            burst_p_exit=ns.burst_exit,
-            burst_loss=ns.burst_loss,
-            reorder=ns.reorder,
-            duplicate=ns.duplicate,
-            pareto_shape=ns.pareto_shape,
-        )
-        cmd, odom = per_direction(common, ns.cmd_latency, ns.odom_latency)
-        if ns.cmd_impairment is not None:
-            cmd = _spec("--cmd-impairment", ns.cmd_impairment, cmd)
-        if ns.odom_impairment is not None:
-            odom = _spec("--odom-impairment", ns.odom_impairment, odom)
-        return PlantOptions(
-            robot=ns.robot,
-            port=ns.port,
-            host=ns.host,
-            zenoh_config=ns.zenoh_config,
-            geometry=ns.geometry,
-            wheel_limit=ns.wheel_limit,
-            motor_lag=ns.motor_lag,
-            odom_noise=ns.odom_noise[0],
-            odom_noise_theta=ns.odom_noise[1],
-            initial_pose=ns.initial_pose,
-            quantize_rpm=ns.quantize_rpm,
-            encoder_ticks=ns.encoder_ticks,
-            watchdog=ns.watchdog,
-            odom_rate=ns.odom_rate,
-            cmd_latency=cmd,
-            odom_latency=odom,
-            seed=ns.seed,
-            mode=ns.mode,
-            log_level=ns.log_level,
-            status_out=ns.status_out,
-        )
-    except UsageError:
-        raise
+        return plant_options(plant, **session, **process)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
 
 
-def _spec(flag: str, text: str, base: LatencyModel) -> LatencyModel:
+def _app(prog: str) -> Any:
+    import typer
+
+    app = typer.Typer(name=prog, add_completion=False, pretty_exceptions_enable=False)
+    app.command()(plant_command)
+    return app
+
+
+def parse_args(argv: list[str]) -> PlantOptions:
+    """The options ``python -m snpid.plant_sim ARGV`` would run with (nothing is started); UsageError when bad."""
+    command = _command()
     try:
-        return parse_impairment(text, base)
-    except ValueError as exc:
-        raise UsageError(f"{flag}: {exc}") from None
+        ctx = command.make_context("plant", list(argv))
+    except Exception as exc:  # typer's usage errors
+        if not hasattr(exc, "format_message"):
+            raise
+        raise UsageError(one_line(exc)) from None
+    p = ctx.params
+    return parse_values(*({o.name: p[o.name] for o in table} for table in (PLANT_SESSION_OPTIONS, PLANT_OPTIONS, PLANT_PROCESS_OPTIONS)))
+
+
+def _command() -> Any:
+    import typer
+
+    return typer.main.get_command(_app("plant"))
 
 
 def main(argv: list[str] | None = None, prog: str = "python -m snpid.plant_sim") -> int:
-    """``python -m snpid.plant_sim`` (or ``snpid plant``): parse, configure logging to stderr, run. Exit code 2 on bad arguments."""
-    try:
-        options = parse_args(argv, prog)
-    except UsageError as exc:
-        print(f"plant_sim: error: {exc}", file=sys.stderr)
-        return 2
-    logging.basicConfig(level=options.log_level.upper(), stream=sys.stderr, format="%(asctime)s plant[%(process)d] %(levelname)s %(message)s")
-    zenoh_log.install(options.zenoh_config)  # RUST_LOG, and Zenoh's refusals and denials counted (issue 18)
-    return run_plant(options)
+    """``python -m snpid.plant_sim`` (``snpid plant``): one-line usage errors with exit code 2, else run."""
+    return run_cli(_app(prog), prog=prog, args=argv)

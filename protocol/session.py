@@ -6,18 +6,29 @@ plant listens on ``port``; the controller connects to it (and may listen on its
 own port so third-party tools can reach it too). Connect retry starts at 100 ms
 so start order does not matter. A user JSON5 file replaces all of this, for a
 router, another host or TLS (see README, "Security").
+
+:data:`SESSION_OPTIONS` declares the flags that say where a process's session goes
+(``--robot``, ``--port``, ``--host``, ``--zenoh-config``, ``--listen-port``) once, for every
+command that offers them; :func:`check_config_file` is the one check of a ``--zenoh-config`` file.
 """
 
 from __future__ import annotations
 
 import json
+import socket
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import zenoh
+from snpid.protocol.keys import DEFAULT_ROBOT, check_robot_id
+from snpid.protocol.options import Option, OptionTable, port
+
+if TYPE_CHECKING:  # Zenoh is imported by the functions that need it: the in-process path never loads it
+    import zenoh
 
 LOOPBACK = "127.0.0.1"
+DEFAULT_PORT = 7447  # the plant's Zenoh TCP port unless told otherwise
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,8 +60,10 @@ class SessionConfig:
         listen = () if listen_port is None else (endpoint(listen_port, LOOPBACK),)
         return cls(listen=listen, connect=(endpoint(port, host),), config_file=config_file)
 
-    def to_zenoh(self) -> zenoh.Config:
+    def to_zenoh(self) -> "zenoh.Config":
         """Build the ``zenoh.Config``."""
+        import zenoh
+
         if self.config_file is not None:
             path = Path(self.config_file)
             if not path.is_file():
@@ -80,12 +93,21 @@ def endpoint(port: int, host: str = LOOPBACK) -> str:
     return f"tcp/{host}:{port}"
 
 
-def open_session(config: SessionConfig) -> zenoh.Session:
+def free_port(host: str = LOOPBACK) -> int:
+    """A TCP port that was free on ``host`` a moment ago (bind to 0 and read it back)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        return int(sock.getsockname()[1])
+
+
+def open_session(config: SessionConfig) -> "zenoh.Session":
     """Open a Zenoh session. Close it (``with`` or ``.close()``): an open session can hang exit."""
+    import zenoh
+
     return zenoh.open(config.to_zenoh())
 
 
-def wait_for_subscriber(publisher: zenoh.Publisher, timeout: float, poll: float = 0.01) -> bool:
+def wait_for_subscriber(publisher: "zenoh.Publisher", timeout: float, poll: float = 0.01) -> bool:
     """Whether a subscriber matches ``publisher`` within ``timeout`` s.
 
     A plant declares its command subscriber before its liveliness token, so once the token is
@@ -101,3 +123,29 @@ def wait_for_subscriber(publisher: zenoh.Publisher, timeout: float, poll: float 
         if time.monotonic() >= end:
             return False
         time.sleep(poll)
+
+
+def check_config_file(path: str | Path) -> Path:
+    """A Zenoh JSON5 configuration file that exists and parses; ValueError (one line, naming it) otherwise."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"file not found: {str(p)!r}")
+    import zenoh
+
+    try:
+        zenoh.Config.from_file(str(p))
+    except Exception as exc:  # noqa: BLE001 - Zenoh's parse errors are multi-line ZErrors: keep one line
+        raise ValueError(f"{str(p)!r} is not a valid Zenoh configuration: {' '.join(str(exc).split())[:300]}") from None
+    return p
+
+
+SESSION_PANEL = "Session (where the Zenoh session goes)"
+SESSION_OPTIONS = OptionTable(
+    [
+        Option("robot", "--robot", DEFAULT_ROBOT, "Robot id: every key lives under snpid/<robot>/.", parse=check_robot_id, metavar="ID", panel=SESSION_PANEL),
+        Option("port", "--port", DEFAULT_PORT, "The plant's Zenoh TCP port: the plant listens on it, a controller connects to it.", parse=port, metavar="PORT", panel=SESSION_PANEL),
+        Option("host", "--host", LOOPBACK, "The plant's address: where the plant listens, where a controller connects (loopback unless you say otherwise).", metavar="ADDR", panel=SESSION_PANEL),
+        Option("zenoh_config", "--zenoh-config", None, "A Zenoh JSON5 configuration file that replaces the loopback default (a router, another host, TLS); checked before anything starts.", parse=check_config_file, metavar="FILE", panel=SESSION_PANEL),
+        Option("listen_port", "--listen-port", None, "A controller also listens on 127.0.0.1:PORT, so tools can reach it.", parse=port, metavar="PORT", panel=SESSION_PANEL),
+    ]
+)

@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 from snpid.cli.batch import fast_delay_summary, run_batch_cells, simulate_batch
 from snpid.cli.harness import simulate
 from snpid.plant_sim.batch import gauss_pairs, python_random_stream
-from snpid.plant_sim.latency import LatencyModel, delay_summary
+from snpid.plant_sim.latency import DeliveryQueue, LatencyModel
 from snpid.plant_sim.node import PlantOptions
 from snpid.protocol.arrays import integrate_twist, use_libm, wheels_from_world
 from snpid.protocol.robot import MecanumKinematics, geometry
@@ -31,11 +31,11 @@ from snpid.protocol.robot import integrate_twist as scalar_integrate_twist
 from snpid.service.batch import build_cells, make_batch_controller
 from snpid.service.batch.loop import _distributions, _running_medians
 from snpid.service.controllers import NonFiniteInput
-from snpid.service.metrics import distribution
+from snpid.protocol.stats import distribution
 from snpid.service.options import ControllerOptions
 from snpid.service.scenarios import get_scenario
 
-AXES = ("x", "y", "theta")
+from snpid.protocol.robot import AXES
 
 
 @pytest.fixture
@@ -262,11 +262,12 @@ def test_gauss_pairs_are_random_gauss(seed):
 
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.floats(min_value=0.0, max_value=10.0), max_size=300))
-def test_fast_delay_summary_is_delay_summary(values):
-    fast, ref = fast_delay_summary(np.array(values, dtype=float)), delay_summary(values)
-    for key in ("count", "mean", "min", "p50", "p90", "p99", "max"):
-        assert fast[key] == ref[key], key
-    assert (fast["std"] is None and ref["std"] is None) or fast["std"] == pytest.approx(ref["std"], rel=1e-15, abs=1e-300)
+def test_fast_delay_summary_is_the_plants_delay_summary(values):
+    """The array path equals what a plant's DeliveryQueue reports for the same applied delays."""
+    queue = DeliveryQueue(LatencyModel())
+    queue.delays.extend(values)
+    fast, ref = fast_delay_summary(np.array(values, dtype=float)), queue.stats()["delay"]
+    assert fast == ref
 
 
 @settings(max_examples=40, deadline=None)

@@ -47,8 +47,10 @@ def cases(tmp: Path) -> list[tuple[list[str], str]]:
         # the network impairment
         ([*run, "--latency", "-5ms"], "'-5ms'"),
         ([*run, "--jitter", "-1"], "--jitter"),
-        ([*run, "--loss", "1.5"], "--loss must be a probability in [0, 1], got 1.5"),
-        ([*run, "--loss", "nan"], "got nan"),
+        ([*run, "--loss", "1.5"], "'--loss': '1.5' is not a probability in [0, 1]"),
+        ([*run, "--loss", "nan"], "'nan' is not a probability"),
+        ([*run, "--burst-exit", "-0.1"], "'--burst-exit'"),
+        ([*run, "--cmd-impairment", "loss=2"], "'--cmd-impairment'"),
         ([*run, "--duplicate", "2"], "--duplicate"),
         # the controller and its parameters
         ([*run, "--controller", "lqr"], "unknown controller 'lqr'"),
@@ -76,6 +78,10 @@ def cases(tmp: Path) -> list[tuple[list[str], str]]:
         (["plant", "--zenoh-config", str(tmp / "bad.json5")], "bad.json5"),
         (["plant", "--cmd-impairment", "foo=1"], "'foo=1'"),
         (["plant", "--initial-pose", "1,2"], "'1,2'"),
+        # the recording tools
+        (["view", str(tmp / "absent.rrd")], "absent.rrd"),
+        (["screenshot", str(tmp / "absent.rrd"), str(tmp / "out.png")], "absent.rrd"),
+        (["screenshot", str(tmp / "absent.rrd"), str(tmp / "out.png"), "--size", "big"], "'big'"),
     ]
 
 

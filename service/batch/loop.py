@@ -33,7 +33,8 @@ from snpid.protocol.arrays import elementary as el
 from snpid.protocol.arrays import integrate_twist, take_cells, twist_from_wheels, wheels_from_world, wrap_angle
 from snpid.protocol.robot import MecanumKinematics
 from snpid.service.batch.controllers import BatchController
-from snpid.service.metrics import AXIS_NAMES, distribution
+from snpid.protocol.robot import AXES as AXIS_NAMES
+from snpid.protocol.stats import distribution
 from snpid.service.scenarios import Trajectory
 
 HISTORY = 256  # commands the scalar loop keeps for the predictor (its deque's maxlen)
@@ -299,7 +300,7 @@ def _metrics_rows(errors: np.ndarray, refs: np.ndarray, poses: np.ndarray, size:
 
 
 def _distributions(samples: Sequence[np.ndarray]) -> list[dict[str, float]]:
-    """``snpid.service.metrics.distribution`` of each array, rows of equal length at once."""
+    """``snpid.protocol.stats.distribution`` of each array, rows of equal length at once."""
     out: list[dict[str, float]] = [{} for _ in samples]
     sizes = np.array([a.size for a in samples])
     for size in np.unique(sizes):
@@ -310,10 +311,12 @@ def _distributions(samples: Sequence[np.ndarray]) -> list[dict[str, float]]:
             continue
         a = np.stack([samples[i] for i in idx])
         mean = a.mean(axis=1)
+        std = a.std(axis=1)
+        mn = a.min(axis=1)
         p = np.percentile(a, [50, 90, 99], axis=1)
         mx = a.max(axis=1)
         for g, i in enumerate(idx):
-            out[i] = {"n": int(size), "mean": float(mean[g]), "p50": float(p[0, g]), "p90": float(p[1, g]), "p99": float(p[2, g]), "max": float(mx[g])}
+            out[i] = {"n": int(size), "mean": float(mean[g]), "std": float(std[g]), "min": float(mn[g]), "p50": float(p[0, g]), "p90": float(p[1, g]), "p99": float(p[2, g]), "max": float(mx[g])}
     return out
 
 
