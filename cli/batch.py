@@ -36,7 +36,7 @@ from snpid.protocol.stats import distribution
 from snpid.cli.harness import plant_options_for
 from snpid.plant_sim.batch import BatchPlant, plant_schedule
 from snpid.plant_sim.batch import unsupported as plant_unsupported
-from snpid.plant_sim.node import PlantOptions
+from snpid.plant_sim.options import PlantOptions
 from snpid.protocol.robot import MecanumKinematics, geometry as geometry_preset
 from snpid.service.batch import BATCH_CONTROLLERS, BatchLoop, loop_schedule, make_batch_controller
 from snpid.service.controllers import AXES, EKF_VARIANTS, make_controllers

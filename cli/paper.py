@@ -31,12 +31,12 @@ import math
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
-from snpid.plant_sim.node import PlantOptions
+from snpid.plant_sim.options import PlantOptions
+from snpid.protocol.robot import AXES
 from snpid.service.metrics import diverged, percent_error, summarize
 from snpid.service.options import ControllerOptions
 from snpid.service.scenarios import get_scenario
 
-AXES = ("x", "y", "theta")
 
 # Published values, exactly as printed: {table: {controller: {measure: (x_e, y_e, theta_e)}}}
 PUBLISHED: dict[str, dict[str, dict[str, tuple[float, float, float]]]] = {

@@ -32,14 +32,14 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from snpid.plant_sim.latency import LatencyModel
-from snpid.plant_sim.node import PlantOptions
+from snpid.plant_sim.options import PlantOptions
+from snpid.protocol.robot import AXES
 from snpid.service.controllers import CONTROLLERS
 from snpid.service.metrics import diverged, summarize
 from snpid.service.options import ControllerOptions
 from snpid.service.scenarios import get_scenario
 
 ENGINES = ("lockstep", "realtime", "inprocess", "batch")
-AXES = ("x", "y", "theta")
 
 
 class SweepError(ValueError):

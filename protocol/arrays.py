@@ -25,6 +25,8 @@ from typing import Iterator
 
 import numpy as np
 
+from snpid.protocol.robot import wrap_angle as _robot_wrap_angle
+
 from snpid.protocol.robot import MecanumKinematics
 
 #: The elementary functions of every vectorised path (numpy's by default).
@@ -125,9 +127,8 @@ def take_cells(a: np.ndarray, index: np.ndarray) -> np.ndarray:
     return np.stack([flat.take(base + q * n) for q in range(k)])
 
 
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """``snpid.protocol.robot.wrap_angle`` for arrays: to [-pi, pi), the same remainder as Python's ``%``."""
-    return np.remainder(angle + math.pi, 2.0 * math.pi) - math.pi
+# One angle wrap: protocol.robot's takes floats and arrays alike (``%`` on an array is np.remainder).
+wrap_angle = _robot_wrap_angle
 
 
 __all__ = ["LIBM", "elementary", "integrate_twist", "take_cells", "twist_from_wheels", "use_libm", "wheels_from_world", "wrap_angle"]

@@ -24,7 +24,7 @@ from snpid.cli.batch import fast_delay_summary, run_batch_cells, simulate_batch
 from snpid.cli.harness import simulate
 from snpid.plant_sim.batch import gauss_pairs, python_random_stream
 from snpid.plant_sim.latency import DeliveryQueue, LatencyModel
-from snpid.plant_sim.node import PlantOptions
+from snpid.plant_sim.options import PlantOptions
 from snpid.protocol.arrays import integrate_twist, use_libm, wheels_from_world
 from snpid.protocol.robot import MecanumKinematics, geometry
 from snpid.protocol.robot import integrate_twist as scalar_integrate_twist

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from snpid.cli.batch import run_batch_cells
 from snpid.cli.harness import simulate
 from snpid.plant_sim.latency import LatencyModel as L
-from snpid.plant_sim.node import PlantOptions
+from snpid.plant_sim.options import PlantOptions
 from snpid.protocol.arrays import use_libm
 from snpid.service.options import ControllerOptions
 

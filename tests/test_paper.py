@@ -31,7 +31,7 @@ from snpid.cli.paper import (
     run_study,
     windup,
 )
-from snpid.plant_sim.node import PlantOptions
+from snpid.plant_sim.options import PlantOptions
 from snpid.service.metrics import percent_error
 from snpid.service.options import ControllerOptions
 

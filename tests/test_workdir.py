@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from snpid.cli.launch import run_networked
-from snpid.plant_sim.node import PlantOptions
+from snpid.plant_sim.options import PlantOptions
 from snpid.service.options import ControllerOptions
 
 pytestmark = pytest.mark.integration

@@ -259,7 +259,7 @@ class BatchLoop:
                 refs[g, q] = self.trajectory(t[g, q])
             errors = refs - poses
             if size:
-                errors[:, :, 2] = (errors[:, :, 2] + math.pi) % (2 * math.pi) - math.pi
+                errors[:, :, 2] = wrap_angle(errors[:, :, 2])
             per = _metrics_rows(errors, refs, poses, int(size))
             for g, i in enumerate(cells):
                 m = {name: {axis: float(v[g, a]) for a, axis in enumerate(AXIS_NAMES)} for name, v in per.items()}
