@@ -68,14 +68,17 @@ def parse_controller(spec: str) -> tuple[str, str, dict[str, Any]]:
 
 @dataclass(frozen=True)
 class Impairment:
-    """The parts of the network model that are the same in every cell of a sweep (see ``LatencyModel``)."""
+    """The parts of the network model that are the same in every cell of a sweep (see ``LatencyModel``).
 
-    burst_enter: float = 0.0
-    burst_exit: float = 0.5
-    burst_loss: float = 1.0
-    reorder: bool = False
-    duplicate: float = 0.0
-    pareto_shape: float = 3.0
+    Defaults are ``LatencyModel``'s own, read from it, so the two cannot diverge.
+    """
+
+    burst_enter: float = LatencyModel.burst_p_enter
+    burst_exit: float = LatencyModel.burst_p_exit
+    burst_loss: float = LatencyModel.burst_loss
+    reorder: bool = LatencyModel.reorder
+    duplicate: float = LatencyModel.duplicate
+    pareto_shape: float = LatencyModel.pareto_shape
 
     @property
     def is_default(self) -> bool:
