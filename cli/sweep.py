@@ -25,7 +25,7 @@ import sys
 import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -66,6 +66,9 @@ def parse_controller(spec: str) -> tuple[str, str, dict[str, Any]]:
     return label, name, params
 
 
+_LATENCY_DEFAULTS = {f.name: f.default for f in fields(LatencyModel)}
+
+
 @dataclass(frozen=True)
 class Impairment:
     """The parts of the network model that are the same in every cell of a sweep (see ``LatencyModel``).
@@ -73,12 +76,12 @@ class Impairment:
     Defaults are ``LatencyModel``'s own, read from it, so the two cannot diverge.
     """
 
-    burst_enter: float = LatencyModel.burst_p_enter
-    burst_exit: float = LatencyModel.burst_p_exit
-    burst_loss: float = LatencyModel.burst_loss
-    reorder: bool = LatencyModel.reorder
-    duplicate: float = LatencyModel.duplicate
-    pareto_shape: float = LatencyModel.pareto_shape
+    burst_enter: float = _LATENCY_DEFAULTS["burst_p_enter"]
+    burst_exit: float = _LATENCY_DEFAULTS["burst_p_exit"]
+    burst_loss: float = _LATENCY_DEFAULTS["burst_loss"]
+    reorder: bool = _LATENCY_DEFAULTS["reorder"]
+    duplicate: float = _LATENCY_DEFAULTS["duplicate"]
+    pareto_shape: float = _LATENCY_DEFAULTS["pareto_shape"]
 
     @property
     def is_default(self) -> bool:
