@@ -191,7 +191,12 @@ def test_tls_mtls_and_access_control_reject_clients_without_the_right_credential
         assert st1["counters"]["resets"] == 0 and st1["node"]["counters"].get("reset_queries", 0) == 0
         assert st1["setpoints"] == [0.0] * 4
         # every refusal and denial is counted in the plant's status (issue 18), with its reason
-        sec = wait_for(lambda: (lambda s: s if s["tls_refused"] >= 4 and s["acl_unmatched_peers"] >= 1 else None)(observer.status()["node"]["security"]), HANG, "the refusals counted", procs)
+        expected = ("no client certificate", "not from the CA", "refused our certificate", "does not speak TLS")
+
+        def counted(s: dict) -> dict | None:  # each intruder keeps redialling: wait until every kind has been seen once
+            return s if s["acl_unmatched_peers"] >= 1 and all(reasons(s["tls_refused_by_reason"], r) >= 1 for r in expected) else None
+
+        sec = wait_for(lambda: counted(observer.status()["node"]["security"]), HANG, "every kind of refusal counted", procs)
         assert sec["log_capture"] is True and sec["access_control"] is True
         by = sec["tls_refused_by_reason"]
         assert reasons(by, "no client certificate") >= 1, by  # no certificate
