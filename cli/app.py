@@ -102,23 +102,40 @@ def scenarios_cmd(json_out: bool = typer.Option(False, "--json", help="Print the
 
 
 @app.command("controllers")
-def controllers_cmd(json_out: bool = typer.Option(False, "--json", help="Print the registry as JSON on stdout.")) -> None:
-    """List the controllers and their parameters with defaults (set with --param KEY=VALUE)."""
-    from snpid.service.controllers import CONTROLLERS
+def controllers_cmd(
+    name: Optional[str] = typer.Argument(None, metavar="[NAME]", help="Show only this controller: a built-in, an installed plug-in or package.module:Class (loads and checks it)."),
+    json_out: bool = typer.Option(False, "--json", help="Print the registry as JSON on stdout."),
+) -> None:
+    """List the controllers and their parameters with defaults (set with --param KEY=VALUE).
 
+    The built-ins first, then the plug-ins installed in this environment (entry points in the group `snpid.controllers`); a plug-in that cannot be loaded is listed with the reason. Any controller option also takes package.module:Class (docs/plugins.md).
+
+    Exit codes: 0, 2 if NAME is not a usable controller.
+    """
+    from snpid.service.controllers import all_controllers, controller_spec
+
+    if name is not None:
+        try:
+            entries: dict[str, Any] = {name: controller_spec(name)}
+        except ValueError as exc:
+            fail(str(exc))
+    else:
+        entries = all_controllers()
     if json_out:
-        print(json.dumps({n: {"description": s.description, "defaults": s.defaults} for n, s in CONTROLLERS.items()}, default=str))
+        print(json.dumps({n: {"error": s} if isinstance(s, str) else {"description": s.description, "source": s.source, "defaults": s.defaults, "docs": dict(s.docs)} for n, s in entries.items()}, default=str))
         return
-    for name, spec in CONTROLLERS.items():
-        print(f"{name:10} {spec.description}")
-        for key, value in spec.defaults.items():
-            doc = spec.docs.get(key, "") if hasattr(spec, "docs") else ""
-            print(f"    {key:14} {json.dumps(value, default=str):30} {doc}")
+    for key, spec in entries.items():
+        if isinstance(spec, str):
+            print(f"{key:10} (plug-in, unusable) {spec}")
+            continue
+        print(f"{key:10} {spec.description}" + (f"  [{spec.source}]" if spec.plugin else ""))
+        for param, value in spec.defaults.items():
+            print(f"    {param:14} {json.dumps(value, default=str):30} {spec.docs.get(param, '')}")
 
 
 # Options shared by `run`, `controller` and `sweep`, declared once.
 A_SCENARIO = typer.Argument(..., help="Scenario name (see `snpid scenarios`) or a CSV file with columns t,x,y,theta.")
-O_CONTROLLER = typer.Option("ekf-snpid", "--controller", "-c", metavar="NAME", help="ekf-snpid, pid, pid-aw, bp-pidnn or hr-pidnn (see `snpid controllers`).")
+O_CONTROLLER = typer.Option("ekf-snpid", "--controller", "-c", metavar="NAME", help="ekf-snpid, pid, pid-aw, bp-pidnn, hr-pidnn, an installed plug-in, or package.module:Class (see `snpid controllers`, docs/plugins.md).")
 O_SEED = typer.Option(0, "--seed", metavar="N", help="Seeds the adaptive controllers' initial weights and the plant's latency, loss and noise.")
 O_DURATION = typer.Option(None, "--duration", metavar="DURATION", help="Run length (e.g. 40, 40s, 1500ms; bare number = seconds). Default: the scenario's.")
 O_PARAM = typer.Option(None, "--param", "-p", metavar="KEY=VALUE", help="Controller parameter KEY=VALUE (JSON value; per axis as {\"x\":..,\"y\":..,\"theta\":..}). Repeatable.")
@@ -379,7 +396,7 @@ def sweep_cmd(
     out: Path = typer.Option(..., "--out", "-o", help="Folder for runs.jsonl, runs.csv, summary.json and the figures. Rerunning with the same folder resumes."),
     config: Optional[Path] = typer.Option(None, "--config", help="A TOML file with any of the keys below (scenarios, controllers, latency, ...); flags override it."),
     scenarios: Optional[str] = typer.Option(None, "--scenarios", help="Comma-separated scenarios. Default: sinusoid,rose."),
-    controllers: Optional[str] = typer.Option(None, "--controllers", help="Comma-separated controllers; NAME:key=value;key=value sets parameters, e.g. ekf-snpid:variant=\"safe\". Default: ekf-snpid,pid,pid-aw."),
+    controllers: Optional[str] = typer.Option(None, "--controllers", help="Comma-separated controllers (built-in, installed plug-in, or package.module:Class); NAME:key=value;key=value sets parameters, e.g. ekf-snpid:variant=\"safe\" or mypkg.law:Law:kp=0.5. Default: ekf-snpid,pid,pid-aw."),
     latency: Optional[str] = typer.Option(None, "--latency", help="One-way delays, each direction, e.g. 0,10,25,50,100,200ms. Default: that list."),
     jitter: Optional[str] = typer.Option(None, "--jitter", help="Jitter values, e.g. 0,5ms. Default: 0."),
     loss: Optional[str] = typer.Option(None, "--loss", help="Loss probabilities, e.g. 0,0.05. Default: 0."),

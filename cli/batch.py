@@ -39,7 +39,7 @@ from snpid.plant_sim.batch import unsupported as plant_unsupported
 from snpid.plant_sim.options import PlantOptions
 from snpid.protocol.robot import MecanumKinematics, geometry as geometry_preset
 from snpid.service.batch import BATCH_CONTROLLERS, BatchLoop, loop_schedule, make_batch_controller
-from snpid.service.controllers import AXES, EKF_VARIANTS, make_controllers
+from snpid.service.controllers import AXES, CONTROLLERS, EKF_VARIANTS, make_controllers
 from snpid.service.options import ControllerOptions
 from snpid.service.scenarios import Scenario, get_scenario
 
@@ -49,7 +49,8 @@ CellSpec = tuple[ControllerOptions, PlantOptions]
 def unsupported(copts: ControllerOptions, popts: PlantOptions | None = None) -> str | None:
     """Why the batch engine cannot run this cell (None: it can, and equals ``simulate``)."""
     if copts.controller not in BATCH_CONTROLLERS:
-        return f"{copts.controller} has no vectorised law (batch: {', '.join(BATCH_CONTROLLERS)})"
+        kind = "" if copts.controller in CONTROLLERS else " (a plug-in)"
+        return f"{copts.controller}{kind} has no vectorised law (batch: {', '.join(BATCH_CONTROLLERS)})"
     popts = plant_options_for(copts, popts)
     scn = copts.resolved_scenario()
     return plant_unsupported(motor_lag=popts.motor_lag, quantize_rpm=popts.quantize_rpm, encoder_ticks=popts.encoder_ticks, odom_period=popts.odom_period, period=scn.period)

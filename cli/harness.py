@@ -16,6 +16,7 @@ from typing import Any, Callable
 
 from snpid.plant_sim.options import PlantOptions, build_plant
 from snpid.plant_sim.youbot import YoubotPlant
+from snpid.service.controllers import ControllerFault
 from snpid.service.driver import LockstepLink, Received, drive
 from snpid.service.loop import ControlLoop
 from snpid.service.options import ControllerOptions, build_loop, loop_results
@@ -90,9 +91,13 @@ def simulate(
             on_tick(record)
 
     wall0 = time.perf_counter()
-    done = drive(loop, link, schedule, on_tick=tick, should_stop=should_stop)
+    fault = None
+    try:
+        done = drive(loop, link, schedule, on_tick=tick, should_stop=should_stop)
+    except ControllerFault as exc:  # a plug-in broke its contract: its tick's command was never formed
+        done, fault = loop.step - 1, str(exc)
     wall = time.perf_counter() - wall0
-    status = "ok" if done == scenario.steps else "interrupted"
+    status = "failed" if fault else "ok" if done == scenario.steps else "interrupted"
     controller = replace(controller, mode="inprocess")
     results = loop_results(
         controller,
@@ -102,7 +107,7 @@ def simulate(
         plant_status=model.status(scenario.steps * scenario.period),
         timing={**schedule.report(), "wall_duration": wall},
         status=status,
-        reason=None if status == "ok" else f"stopped after {done} of {scenario.steps} ticks",
+        reason=fault or (None if status == "ok" else f"stopped after {done} of {scenario.steps} ticks"),
         series=series,
     )
     return Simulation(results, loop, scenario, records, true_poses)

@@ -34,7 +34,7 @@ import numpy as np
 from snpid.plant_sim.latency import LatencyModel
 from snpid.plant_sim.options import PlantOptions
 from snpid.protocol.robot import AXES
-from snpid.service.controllers import CONTROLLERS
+from snpid.service.controllers import controller_spec
 from snpid.service.metrics import diverged, summarize
 from snpid.service.options import ControllerOptions
 from snpid.service.scenarios import get_scenario
@@ -48,11 +48,20 @@ class SweepError(ValueError):
 
 # --------------------------------------------------------------------------- the grid
 def parse_controller(spec: str) -> tuple[str, str, dict[str, Any]]:
-    """``NAME`` or ``NAME:key=value;key=value`` -> (label, name, params). Values are JSON or strings."""
+    """``NAME`` or ``NAME:key=value;key=value`` -> (label, name, params). Values are JSON or strings.
+
+    NAME is a built-in, an installed plug-in, or ``package.module:Class`` (a second colon then
+    starts the parameters: ``mypkg.law:Law:kp=0.5``).
+    """
     name, _, rest = spec.partition(":")
+    attr, _, after = rest.partition(":")
+    if attr.strip() and "=" not in attr:  # package.module:Class[:params]
+        name, rest = f"{name.strip()}:{attr.strip()}", after
     name = name.strip()
-    if name not in CONTROLLERS:
-        raise SweepError(f"unknown controller {name!r} in --controllers; choose from {', '.join(CONTROLLERS)}")
+    try:
+        controller_spec(name)
+    except ValueError as exc:
+        raise SweepError(f"--controllers {spec!r}: {exc}") from None
     params: dict[str, Any] = {}
     for item in filter(None, (p.strip() for p in rest.split(";"))):
         key, eq, raw = item.partition("=")
@@ -283,12 +292,12 @@ class SweepSpec:
             raise SweepError("--grid: a parameter is given twice")
         names = {parse_controller(c)[1] for c in self.controllers}
         for axis in axes:
-            users = [n for n in names if axis.key in CONTROLLERS[n].defaults]
+            users = [n for n in names if axis.key in controller_spec(n).defaults]
             if not users:
                 raise SweepError(f"--grid {axis.text!r}: no controller of the sweep has a parameter {axis.key!r} ({', '.join(sorted(names))})")
             for c in self.controllers:
                 _label, name, params = parse_controller(c)
-                if axis.key not in CONTROLLERS[name].defaults:
+                if axis.key not in controller_spec(name).defaults:
                     continue
                 if axis.key in params:
                     raise SweepError(f"--grid {axis.text!r}: {c!r} already sets {axis.key}")
@@ -313,7 +322,7 @@ class SweepSpec:
         imp = self.impairment()
         for scenario, spec in itertools.product(self.scenarios, self.controllers):
             label0, name, params0 = parse_controller(spec)
-            mine = [a for a in axes if a.key in CONTROLLERS[name].defaults]
+            mine = [a for a in axes if a.key in controller_spec(name).defaults]
             resolved = ControllerOptions(scenario=scenario, controller=name, params=params0).controller_params() if mine else {}
             for point in itertools.product(*(a.values for a in mine)):
                 params = dict(params0)
@@ -885,7 +894,7 @@ def _grid_columns(rows: list[dict[str, Any]]) -> list[str]:
 def _paper_value(controller: str, label: str) -> Any:
     """The registry's (paper's) value of a grid parameter, as the grid axis reads it (x axis for KEY[x,y])."""
     key, _, axes = label.partition("[")
-    default = CONTROLLERS[controller].defaults.get(key)
+    default = controller_spec(controller).defaults.get(key)
     if isinstance(default, Mapping):
         return default[axes.split(",")[0].rstrip("]")] if axes else None
     return list(default) if isinstance(default, tuple) else default

@@ -34,6 +34,7 @@ from typing import Any, Callable
 from snpid.protocol import zenoh_log
 from snpid.protocol.keys import Keys
 from snpid.protocol.session import SessionConfig, endpoint, open_session
+from snpid.service.controllers import ControllerFault
 from snpid.service.driver import PlantLost, StartupTimeout, drive
 from snpid.service.links import LockstepZenohLink, RealtimeZenohLink, ZenohLink
 from snpid.service.loop import ControlLoop
@@ -138,6 +139,10 @@ class ControllerNode:
                     status, reason = "interrupted", self.stop_reason or "stopped"
             except StartupTimeout as exc:
                 status, reason = "failed", str(exc)
+            except ControllerFault as exc:  # a plug-in broke its contract; halt() below stops the wheels
+                status, reason = "failed", str(exc)
+                if self._report is not None:
+                    timing = self._report()
             except PlantLost as exc:
                 status, reason = "failed", str(exc)
                 if self._report is not None:  # the timing up to the loss is still the run's

@@ -15,7 +15,7 @@ from typing import Any
 
 from snpid.protocol.keys import DEFAULT_ROBOT, check_robot_id
 from snpid.protocol.robot import MecanumKinematics, geometry as geometry_preset
-from snpid.service.controllers import CONTROLLERS, make_controllers
+from snpid.service.controllers import ControllerFault, controller_spec, make_controllers
 from snpid.service.loop import ControlLoop, LoopConfig
 from snpid.service.scenarios import Scenario, get_scenario
 
@@ -31,7 +31,8 @@ class ControllerOptions:
     scenario : str
         Registry name or a ``t,x,y,theta`` CSV path.
     controller : str
-        ``ekf-snpid``, ``pid``, ``pid-aw``, ``bp-pidnn`` or ``hr-pidnn``.
+        ``ekf-snpid``, ``pid``, ``pid-aw``, ``bp-pidnn``, ``hr-pidnn``, an installed plug-in's
+        entry-point name or ``package.module:Class`` (docs/plugins.md).
     params : dict
         Controller parameter overrides (on top of the scenario's).
     seed : int
@@ -76,8 +77,7 @@ class ControllerOptions:
 
     def validate(self) -> "ControllerOptions":
         """Raise ValueError naming the first bad value."""
-        if self.controller not in CONTROLLERS:
-            raise ValueError(f"unknown controller {self.controller!r}; choose one of {', '.join(CONTROLLERS)}")
+        controller_spec(self.controller)  # unknown, not importable, not a controller: the one line why
         if self.mode not in MODES:
             raise ValueError(f"unknown mode {self.mode!r}; choose one of {', '.join(MODES)}")
         for name in ("duration", "period", "predict_delay"):
@@ -100,28 +100,40 @@ class ControllerOptions:
         return self
 
     def _check_params(self) -> None:
-        """Build the controllers once, so a bad parameter is an error here, naming it, not later in a process."""
+        """Build the controllers once (and reset them, as the loop will), so a bad parameter is an error
+        here, naming it, not later in a process."""
         try:
-            make_controllers(self.controller, self.controller_params(), seed=self.seed)
-        except (ValueError, TypeError) as exc:
+            for c in make_controllers(self.controller, self.controller_params(), seed=self.seed):
+                c.reset()
+        except (ValueError, TypeError, ControllerFault) as exc:
             culprit = ""
             for key, value in self.params.items():  # name the offending --param if one alone fails
                 try:
-                    make_controllers(self.controller, {**CONTROLLERS[self.controller].defaults, **self.resolved_scenario().params_for(self.controller, {key: value})}, seed=self.seed)
+                    make_controllers(self.controller, self._params({key: value}), seed=self.seed)
                 except (ValueError, TypeError):
                     culprit = f" {key}={json.dumps(value)}"
                     break
-            raise ValueError(f"--param{culprit}: {exc}") from None
+            raise ValueError(f"--param{culprit}: {exc}" if self.params else str(exc)) from None
 
     def resolved_scenario(self) -> Scenario:
         """The scenario with this run's duration/period/geometry overrides."""
         return get_scenario(self.scenario).with_overrides(duration=self.duration, period=self.period, geometry=self.geometry)
 
     def controller_params(self) -> dict[str, Any]:
-        """Every parameter as the controllers use it: registry defaults, then the scenario's, then this run's overrides."""
+        """Every parameter as the controllers use it: registry defaults, then the scenario's, then this run's overrides.
+
+        The scenario's axis limit goes to controllers that declare ``limit`` (every built-in), and
+        its period to those that declare ``period`` (pid-aw; a plug-in may too).
+        """
+        return self._params(self.params)
+
+    def _params(self, overrides: dict[str, Any]) -> dict[str, Any]:
         scenario = self.resolved_scenario()
-        params = {**CONTROLLERS[self.controller].defaults, **scenario.params_for(self.controller, self.params)}
-        if "period" in params and "period" not in self.params:  # pid-aw's discrete back-calculation needs T
+        defaults = controller_spec(self.controller).defaults
+        params = {**defaults, **scenario.params_for(self.controller, overrides)}
+        if "limit" not in defaults and "limit" not in overrides:  # a plug-in without a limit is not given the scenario's
+            params.pop("limit", None)
+        if "period" in params and "period" not in overrides:  # pid-aw's discrete back-calculation needs T
             params["period"] = scenario.period
         return params
 
@@ -189,6 +201,15 @@ def scenario_summary(scenario: Scenario) -> dict[str, Any]:
     }
 
 
+def controller_block(options: ControllerOptions) -> dict[str, Any]:
+    """The ``controller`` block of the results: name, seed, every parameter as used; a plug-in's ``source`` too."""
+    block = {"name": options.controller, "seed": options.seed, "params": options.controller_params()}
+    spec = controller_spec(options.controller)
+    if spec.plugin:
+        block["source"] = spec.source
+    return block
+
+
 def loop_summary(options: ControllerOptions) -> dict[str, Any]:
     """The ``loop`` block of the results."""
     cfg = options.loop_config()
@@ -223,7 +244,7 @@ def loop_results(
     return build_results(
         mode=options.mode,
         scenario=scenario_summary(scenario),
-        controller={"name": options.controller, "seed": options.seed, "params": options.controller_params()},
+        controller=controller_block(options),
         loop=loop_summary(options),
         latency=latency,
         metrics=loop.metrics(),

@@ -3,6 +3,10 @@
 >>> cx, cy, cth = make_controllers("ekf-snpid", seed=3)
 >>> cx.update(0.1)  # doctest: +SKIP
 
+Built-ins are :data:`CONTROLLERS`; :func:`controller_spec` also finds plug-ins, by entry point
+(group ``snpid.controllers``) or as ``package.module:Class`` (:mod:`.plugins`, docs/plugins.md),
+and every function here takes either.
+
 Parameter values may be scalars or per-axis mappings ``{"x": .., "y": .., "theta": ..}``
 (see :func:`snpid.service.controllers.base.resolve`). Defaults are the paper's Sec. 4.1
 simulation values where the paper gives them, and our documented choices where
@@ -13,12 +17,14 @@ time enters).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 import numpy as np
 
-from snpid.service.controllers.base import AXES, AxisController, NonFiniteInput, check_finite, resolve
+from snpid.service.controllers import plugins as _plugins
+from snpid.service.controllers.base import AXES, AxisController, ControllerFault, NonFiniteInput, check_finite, resolve
 from snpid.service.controllers.ekf_snpid import VARIANTS as EKF_VARIANTS
 from snpid.service.controllers.ekf_snpid import EkfSnpid
 from snpid.service.controllers.pid import Pid, PidAw
@@ -29,6 +35,7 @@ __all__ = [
     "AxisController",
     "BpPidnn",
     "CONTROLLERS",
+    "ControllerFault",
     "ControllerSpec",
     "EKF_VARIANTS",
     "EkfSnpid",
@@ -36,7 +43,10 @@ __all__ = [
     "NonFiniteInput",
     "Pid",
     "PidAw",
+    "all_controllers",
     "check_finite",
+    "controller_spec",
+    "installed_plugins",
     "make_axis_controller",
     "make_controllers",
     "resolve",
@@ -45,7 +55,12 @@ __all__ = [
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    """One registry entry. ``defaults`` and ``docs`` have the same keys."""
+    """One registry entry. ``defaults`` and ``docs`` have the same keys.
+
+    ``source`` is ``"built-in"``, or how a plug-in was found (its entry point and distribution,
+    or its ``package.module:Class`` reference); a plug-in's ``cls`` is its own class, run behind
+    :class:`~snpid.service.controllers.plugins.PluginController`.
+    """
 
     name: str
     cls: type[AxisController]
@@ -53,6 +68,11 @@ class ControllerSpec:
     defaults: Mapping[str, Any]
     docs: Mapping[str, str] = field(default_factory=dict)
     seeded: bool = False  # draws random initial weights from the seeded generator
+    source: str = "built-in"
+
+    @property
+    def plugin(self) -> bool:
+        return self.source != "built-in"
 
     def __post_init__(self) -> None:
         if set(self.defaults) != set(self.docs):
@@ -186,11 +206,36 @@ CONTROLLERS: dict[str, ControllerSpec] = {
 }
 
 
-def _spec(name: str) -> ControllerSpec:
-    try:
-        return CONTROLLERS[name]
-    except KeyError:
-        raise ValueError(f"unknown controller {name!r}; known: {', '.join(CONTROLLERS)}") from None
+def controller_spec(name: str) -> ControllerSpec:
+    """The entry of a built-in or a plug-in (entry-point name or ``package.module:Class``); ValueError if none.
+
+    A plug-in is loaded and checked once per process (missing methods, bad ``defaults``: ValueError).
+    """
+    spec = CONTROLLERS.get(name)
+    return spec if spec is not None else _plugin_spec(name)
+
+
+@functools.lru_cache(maxsize=None)
+def _plugin_spec(name: str) -> ControllerSpec:
+    p = _plugins.find(name, CONTROLLERS)
+    return ControllerSpec(name=name, cls=p.cls, description=p.description, defaults=p.defaults, docs=p.docs, seeded=p.takes_rng, source=p.source)
+
+
+def installed_plugins() -> dict[str, ControllerSpec | str]:
+    """Every ``snpid.controllers`` entry point: its spec, or the one line saying why it cannot be used.
+
+    An entry point named like a built-in is listed as shadowed (the built-in is what that name runs).
+    """
+    out: dict[str, ControllerSpec | str] = {}
+    for name in sorted(_plugins.entry_points()):
+        if name in CONTROLLERS:
+            out[name] = f"shadowed by the built-in {name!r}; name it as package.module:Class"
+            continue
+        try:
+            out[name] = _plugin_spec(name)
+        except ValueError as exc:
+            out[name] = str(exc)
+    return out
 
 
 def axis_rng(seed: int, axis: str) -> np.random.Generator:
@@ -200,11 +245,16 @@ def axis_rng(seed: int, axis: str) -> np.random.Generator:
     return np.random.default_rng([int(seed), AXES.index(axis)])
 
 
+def all_controllers() -> dict[str, ControllerSpec | str]:
+    """The built-ins, then the installed plug-ins (one that cannot be used: the reason, a string)."""
+    return {**CONTROLLERS, **installed_plugins()}
+
+
 def make_axis_controller(
     name: str, axis: str, params: Mapping[str, Any] | None = None, seed: int = 0
 ) -> AxisController:
-    """One axis controller; ``params`` override the registry defaults."""
-    spec = _spec(name)
+    """One axis controller; ``params`` override the registry defaults (unknown keys are a ValueError)."""
+    spec = controller_spec(name)
     merged = dict(spec.defaults)
     for key, value in (params or {}).items():
         if key not in merged:
@@ -213,6 +263,8 @@ def make_axis_controller(
             )
         merged[key] = value
     kwargs = resolve(merged, axis)
+    if spec.plugin:
+        return _plugins.build(spec.cls, name, axis, kwargs, axis_rng(seed, axis) if spec.seeded else None)
     return spec.cls(**kwargs, rng=axis_rng(seed, axis))
 
 

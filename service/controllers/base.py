@@ -19,6 +19,15 @@ class NonFiniteInput(ValueError):
     """A controller was given NaN or infinity. Raised, never propagated as a command."""
 
 
+class ControllerFault(RuntimeError):
+    """A controller broke its contract during a run: it raised, or returned a non-finite or
+    non-numeric command. The message is one line naming the controller and the axis.
+
+    Raised from inside the tick, before the command is formed, so the faulty value never
+    reaches a wheel; the shells end the run ``failed`` with this reason (exit code 1).
+    """
+
+
 class AxisController(ABC):
     """One axis: error in, command out.
 
