@@ -11,16 +11,40 @@ The installed package is this repository's four top folders under one name:
 ``snpid.plant_sim``
     The emulated youBot base: kinematic model, driver semantics, impairment model and its shell.
 ``snpid.cli``
-    The bench: the ``snpid`` command, process launch, the in-process harness, sweeps.
+    The bench: the ``snpid`` command, process launch, the in-process harness, sweeps, the Python
+    API (:mod:`snpid.cli.api`) and the pytest plugin (:mod:`snpid.cli.testing`).
+
+The Python API is re-exported here, loaded on first use (``import snpid`` stays light)::
+
+    import snpid
+    results = snpid.run("sinusoid", controller="pid", mode="lockstep")
+
+``run``, ``simulate``, ``build_loop``, ``make_controller``, ``make_controllers``,
+``controller_options``, ``plant_options``, ``controllers``, ``RunFailed``: see docs/api.md.
 """
 
 from __future__ import annotations
 
 from importlib import metadata as _metadata
+from typing import Any
 
 try:
     __version__ = _metadata.version("snpid")
 except _metadata.PackageNotFoundError:  # pragma: no cover - running from a bare checkout
     __version__ = "0+unknown"
 
-__all__ = ["__version__"]
+_API = ("RunFailed", "build_loop", "controller_options", "controllers", "make_controller", "make_controllers", "plant_options", "run", "simulate")
+
+__all__ = ["__version__", *_API]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _API:
+        from snpid.cli import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'snpid' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_API})

@@ -1,15 +1,16 @@
-"""Shared test fixtures: free ports, an env for subprocesses.
+"""Shared test fixtures: free ports, an env for subprocesses, and the process machinery.
 
 The suite tests the installed package (``pip install -e '.[test]'``, the README's set-up):
-``snpid`` must import from the environment, never from a path the tests add.
+``snpid`` must import from the environment, never from a path the tests add. The processes,
+the foreign Zenoh client and the bench come from snpid's own pytest plugin
+(``snpid.cli.testing``, loaded through its ``pytest11`` entry point); ``procs`` and ``clients``
+are its ``snpid_procs``/``snpid_clients`` with the children started in the repository root.
 """
 
 from __future__ import annotations
 
 import os
-import socket
-import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -17,26 +18,13 @@ import pytest
 REPO_ROOT = Path(__file__).resolve().parent.parent
 try:
     import snpid  # noqa: F401
+    from snpid.cli.testing import Procs, pick_free_port
 except ImportError:  # pragma: no cover - a set-up error, said once
     raise SystemExit("snpid is not installed in this environment: run `pip install -e '.[test]'` first (README)") from None
 
-_handed_out: set[int] = set()
+pytest_plugins = ["pytester"]  # tests/test_testing_plugin.py runs user test files against the plugin
 
-
-def pick_free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port that was free on ``host`` a moment ago and not handed out before in this run.
-
-    The OS may give it to someone else before it is used (a shared machine): a
-    test that starts a listener on it should fail clearly, not hang, if it is taken.
-    """
-    for _ in range(100):
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            s.bind((host, 0))
-            port = s.getsockname()[1]
-        if port not in _handed_out:
-            _handed_out.add(port)
-            return port
-    raise RuntimeError("could not find a free port")
+__all__ = ["REPO_ROOT", "pick_free_port"]
 
 
 @pytest.fixture
@@ -57,3 +45,19 @@ def subprocess_env() -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONUNBUFFERED"] = "1"
     return env
+
+
+@pytest.fixture
+def procs(tmp_path: Path, subprocess_env: dict[str, str]) -> Iterator[Procs]:
+    """The plugin's process starter (``snpid_procs``) with the children's working directory the repository root."""
+    ps = Procs(tmp_path, subprocess_env, cwd=REPO_ROOT)
+    try:
+        yield ps
+    finally:
+        ps.cleanup()
+
+
+@pytest.fixture
+def clients(snpid_clients):
+    """The plugin's foreign Zenoh clients (``snpid_clients``)."""
+    return snpid_clients

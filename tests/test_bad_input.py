@@ -23,7 +23,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from _snpid_procs import KEYS, clients, command, controller_cmd, plant_cmd, procs, wait_for  # noqa: F401 - fixtures
+from snpid.cli.testing import KEYS, command, controller_cmd, plant_cmd, wait_for
 from snpid.protocol import messages as msg
 from snpid.protocol.robot import PRESETS
 

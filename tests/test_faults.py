@@ -16,7 +16,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from _snpid_procs import KEYS, children_alive, clients, controller_cmd, plant_cmd, procs, rerun_verify, snpid_cmd, wait_for  # noqa: F401 - fixtures
+from snpid.cli.testing import KEYS, children_alive, controller_cmd, plant_cmd, rerun_verify, snpid_cmd, wait_for
 
 pytestmark = pytest.mark.integration
 

@@ -36,7 +36,7 @@ import zenoh
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from _snpid_procs import KEYS, Client, clients, command, controller_cmd, plant_cmd, procs, snpid_cmd, wait_for  # noqa: F401 - fixtures
+from snpid.cli.testing import KEYS, Client, command, controller_cmd, plant_cmd, snpid_cmd, wait_for
 from conftest import REPO_ROOT
 
 pytestmark = pytest.mark.integration
