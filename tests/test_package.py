@@ -78,4 +78,7 @@ def test_the_wheel_installs_everything_under_snpid(tmp_path: Path) -> None:
     assert not outside, outside
     for required in ("snpid/__init__.py", "snpid/py.typed", "snpid/cli/app.py", "snpid/service/controllers/ekf_snpid.py", "snpid/service/telemetry/recorder.py", "snpid/plant_sim/node.py", "snpid/protocol/messages.py"):
         assert required in names
-    assert not any(n.startswith(("snpid/tests/", "snpid/benchmarks/", "snpid/docs/")) for n in names)
+    assert not any(n.startswith(("snpid/tests/", "snpid/benchmarks/", "snpid/docs/", "snpid/examples/")) for n in names)
+    assert "snpid/cli/testing.py" in names and "snpid/service/controllers/plugins.py" in names
+    (entry_points,) = [n for n in names if n.endswith(".dist-info/entry_points.txt")]
+    assert "[pytest11]\nsnpid = snpid.cli.testing" in zipfile.ZipFile(wheel).read(entry_points).decode()
