@@ -208,9 +208,6 @@ def run(
     controller: Any = "ekf-snpid",
     *,
     mode: str = "inprocess",
-    params: Mapping[str, Any] | None = None,
-    seed: int = 0,
-    duration: float | str | None = None,
     plant: "PlantOptions | Mapping[str, Any] | None" = None,
     impairment: str | Mapping[str, Any] | None = None,
     check: bool = False,
@@ -224,7 +221,7 @@ def run(
 
     Parameters
     ----------
-    scenario, controller, params, seed, duration
+    scenario, controller
         As :func:`controller_options`.
     mode : {"inprocess", "lockstep", "realtime"}
         ``inprocess``: the loop and the plant model in this process, simulated time (no Zenoh).
@@ -244,7 +241,8 @@ def run(
         ``package.module:Class`` plug-in this process imported from a folder the processes
         would not search is put on their ``PYTHONPATH`` (:func:`child_pythonpath`).
     **options
-        More :class:`~snpid.service.options.ControllerOptions` fields (``predictor=True``,
+        :func:`controller_options`' keywords: ``params``, ``seed``, ``duration`` and any other
+        :class:`~snpid.service.options.ControllerOptions` field (``predictor=True``,
         ``stale_after="0.3s"``, ``series=True``, ...).
 
     Returns
@@ -255,7 +253,7 @@ def run(
     """
     from snpid.cli.harness import plant_options_for
 
-    copts = controller_options(scenario, controller, mode=mode, params=params, seed=seed, duration=duration, **options)
+    copts = controller_options(scenario, controller, mode=mode, **options)
     popts = plant_options_for(copts, plant_options(plant, impairment=impairment))
     if mode == "inprocess":
         sim = _simulate(copts, popts, keep_records=rrd is not None)
@@ -298,16 +296,13 @@ def simulate(
     scenario: str = "sinusoid",
     controller: Any = "ekf-snpid",
     *,
-    params: Mapping[str, Any] | None = None,
-    seed: int = 0,
-    duration: float | str | None = None,
     plant: "PlantOptions | Mapping[str, Any] | None" = None,
     impairment: str | Mapping[str, Any] | None = None,
     **options: Any,
 ) -> "Simulation":
     """Run one scenario in process and keep everything: the results, every tick, the loop.
 
-    The arguments are :func:`run`'s. Returns a :class:`~snpid.cli.harness.Simulation`:
+    The arguments are :func:`run`'s (``params``, ``seed``, ``duration``, ... in ``options``). Returns a :class:`~snpid.cli.harness.Simulation`:
     ``results`` (what :func:`run` returns), ``records`` (one
     :class:`~snpid.service.records.TickRecord` a tick: reference, pose, errors, commands,
     wheel speeds, each controller's ``state()``), ``true_poses`` (the plant's true pose at each
@@ -315,18 +310,11 @@ def simulate(
     """
     from snpid.cli.harness import plant_options_for
 
-    copts = controller_options(scenario, controller, mode="inprocess", params=params, seed=seed, duration=duration, **options)
+    copts = controller_options(scenario, controller, mode="inprocess", **options)
     return _simulate(copts, plant_options_for(copts, plant_options(plant, impairment=impairment)))
 
 
-def build_loop(
-    scenario: str = "sinusoid",
-    controller: Any = "ekf-snpid",
-    *,
-    params: Mapping[str, Any] | None = None,
-    seed: int = 0,
-    **options: Any,
-) -> "tuple[ControlLoop, Scenario]":
+def build_loop(scenario: str = "sinusoid", controller: Any = "ekf-snpid", **options: Any) -> "tuple[ControlLoop, Scenario]":
     """The control loop a run would drive, and its resolved scenario; step it yourself.
 
     ``loop.tick(now, odometry)`` takes the time (s from the scenario's start) and the odometry
@@ -335,7 +323,7 @@ def build_loop(
     """
     from snpid.service.options import build_loop as options_build_loop
 
-    return options_build_loop(controller_options(scenario, controller, params=params, seed=seed, **options))
+    return options_build_loop(controller_options(scenario, controller, **options))
 
 
 def make_controller(name: Any, axis: str = "x", params: Mapping[str, Any] | None = None, seed: int = 0) -> "AxisController":

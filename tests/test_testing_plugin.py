@@ -11,27 +11,13 @@ import textwrap
 
 import pytest
 
+from conftest import REPO_ROOT
 from snpid.cli.testing import children_alive
 
 pytestmark = pytest.mark.integration
 
-USER_LAW = textwrap.dedent(
-    '''
-    class Law:
-        """The user's own controller, in the user's test folder."""
-
-        defaults = {"kp": 0.4}
-
-        def __init__(self, kp):
-            self.kp = kp
-
-        def update(self, e):
-            return self.kp * e
-
-        def reset(self):
-            pass
-    '''
-)
+# the user's own controller: the worked example's module, kept in the user's test folder
+USER_LAW = REPO_ROOT / "examples" / "gain_scheduled_pid" / "snpid_gs_pid.py"
 
 USER_TESTS = textwrap.dedent(
     '''
@@ -39,10 +25,11 @@ USER_TESTS = textwrap.dedent(
 
 
     def test_my_law_under_50_ms(snpid_bench):
-        run = snpid_bench.run("sinusoid", controller="mylaw:Law", impairment="delay=50ms", duration=3)
+        run = snpid_bench.run("sinusoid", controller="snpid_gs_pid:GainScheduledPid", impairment="delay=50ms", duration=3)
         results = run.results()
         assert results["status"] == "ok", results["reason"]
-        assert results["controller"]["name"] == "mylaw:Law" and results["applied_delays"]["cmd"]["delay"]["p50"] == 0.05
+        assert results["controller"]["name"] == "snpid_gs_pid:GainScheduledPid"
+        assert results["applied_delays"]["cmd"]["delay"]["p50"] == 0.05
         assert run.client.status()["counters"]["applied"] == 60  # the plant, live, over the client
 
 
@@ -63,7 +50,7 @@ USER_TESTS = textwrap.dedent(
 
 def test_a_users_suite_spawns_both_processes_and_is_cleaned_up(pytester: pytest.Pytester) -> None:
     pytester.mkdir("tests")
-    (pytester.path / "tests" / "mylaw.py").write_text(USER_LAW)  # importable by the test, not from the project root
+    (pytester.path / "tests" / "snpid_gs_pid.py").write_text(USER_LAW.read_text())  # importable by the test, not from the project root
     (pytester.path / "tests" / "test_user.py").write_text(USER_TESTS)
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-p", "no:hypothesispytest", "tests")
     result.assert_outcomes(passed=2, failed=1)
