@@ -511,7 +511,7 @@ class Bench:
         proc = self.procs.start(name, controller_cmd(port, *argv, *_flags(flags), *args, scenario=scenario, controller=controller), cwd=cwd, env=env)
         from snpid.service.scenarios import get_scenario
 
-        length = duration if duration is not None else get_scenario(scenario).duration if not scenario.endswith(".csv") else 600.0
+        length = duration if duration is not None else get_scenario(scenario).duration
         return ControllerProcess(proc, out, STARTUP + 2.0 * length + 60.0)
 
     def run(

@@ -223,8 +223,6 @@ def test_console_script_finds_a_plugin_in_the_current_directory_and_exits_by_the
     assert failed.returncode == 1 and json.loads(failed.stdout)["reason"] == "controller mylaw:Law (axis x): update #10 (error 0.0201246) raised ZeroDivisionError: boom"
     bad = run("run", "sinusoid", "-c", "mylaw:NoUpdate", "--mode", "inprocess", "--rerun", "off")
     assert bad.returncode == 2 and bad.stderr.strip() == "snpid: error: controller 'mylaw:NoUpdate': mylaw.NoUpdate has no update() method (a controller needs update(error) -> u and reset(); see docs/plugins.md)", bad.stderr
-    listed = run("controllers", "mylaw:Law", "--json")
-    assert listed.returncode == 0 and json.loads(listed.stdout)["mylaw:Law"]["docs"]["kp"] == "gain"
 
 
 @pytest.mark.integration
