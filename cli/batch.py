@@ -32,7 +32,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from snpid.cli.harness import plant_options_for
-from snpid.plant_sim.batch import BatchPlant, plant_schedule
+from snpid.plant_sim.batch import BatchPlant, Schedule, odometry_noise, plant_schedule
 from snpid.plant_sim.batch import unsupported as plant_unsupported
 from snpid.plant_sim.node import PlantOptions
 from snpid.protocol.robot import MecanumKinematics, geometry as geometry_preset
@@ -46,18 +46,22 @@ CellSpec = tuple[ControllerOptions, PlantOptions]
 
 def unsupported(copts: ControllerOptions, popts: PlantOptions | None = None) -> str | None:
     """Why the batch engine cannot run this cell (None: it can, and equals ``simulate``)."""
-    if copts.controller not in BATCH_CONTROLLERS:
-        return f"{copts.controller} has no vectorised law (batch: {', '.join(BATCH_CONTROLLERS)})"
-    popts = plant_options_for(copts, popts)
-    scn = copts.resolved_scenario()
+    return _unsupported(copts.controller, plant_options_for(copts, popts), copts.resolved_scenario())
+
+
+def _unsupported(controller: str, popts: PlantOptions, scn: Scenario) -> str | None:
+    if controller not in BATCH_CONTROLLERS:
+        return f"{controller} has no vectorised law (batch: {', '.join(BATCH_CONTROLLERS)})"
     return plant_unsupported(motor_lag=popts.motor_lag, quantize_rpm=popts.quantize_rpm, encoder_ticks=popts.encoder_ticks, odom_period=popts.odom_period, period=scn.period)
 
 
 def batch_key(copts: ControllerOptions, popts: PlantOptions | None = None, params: Mapping[str, Any] | None = None) -> tuple:
     """Cells with equal keys can run in one batch (``params``: ``copts.controller_params()`` if known)."""
-    popts = plant_options_for(copts, popts)
-    scn = copts.resolved_scenario()
-    params = copts.controller_params() if params is None else params
+    return _batch_key(copts, plant_options_for(copts, popts), copts.resolved_scenario(), copts.controller_params() if params is None else params)
+
+
+def _batch_key(copts: ControllerOptions, popts: PlantOptions, scn: Scenario, params: Mapping[str, Any]) -> tuple:
+    """:func:`batch_key` from the resolved plant options and scenario."""
     backcalc = None
     if copts.controller == "ekf-snpid":  # the batch law branches on it: one per batch
         backcalc = params.get("backcalc") or EKF_VARIANTS[params.get("variant", "paper")]["backcalc"]
@@ -80,22 +84,60 @@ class BatchRun:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+class _Resolved:
+    """Each cell's resolved scenario and plant options, computed once per distinct input (they repeat)."""
+
+    def __init__(self) -> None:
+        self.scenarios: dict[tuple, Scenario] = {}
+        self.plants: dict[tuple, PlantOptions] = {}
+        self.why: dict[tuple, str | None] = {}
+
+    def scenario(self, c: ControllerOptions) -> Scenario:
+        key = (c.scenario, c.duration, c.period, c.geometry)
+        scn = self.scenarios.get(key)
+        if scn is None:
+            scn = self.scenarios[key] = c.resolved_scenario()
+        return scn
+
+    def plant(self, c: ControllerOptions, p: PlantOptions | None) -> PlantOptions:
+        key = (p, c.scenario, c.duration, c.period, c.geometry, c.seed, c.mode, c.robot)
+        try:
+            rp = self.plants.get(key)
+        except TypeError:  # an unhashable field: no caching
+            return plant_options_for(c, p)
+        if rp is None:
+            rp = self.plants[key] = plant_options_for(c, p)
+        return rp
+
+    def unsupported(self, c: ControllerOptions, rp: PlantOptions, scn: Scenario) -> str | None:
+        key = (c.controller, rp.motor_lag, rp.quantize_rpm, rp.encoder_ticks, rp.odom_period, scn.period)
+        if key not in self.why:
+            self.why[key] = _unsupported(c.controller, rp, scn)
+        return self.why[key]
+
+
 def run_batch_cells(cells: Sequence[CellSpec], *, record: bool = False, true_pose: bool = False) -> BatchRun:
-    """Run every cell (``(ControllerOptions, PlantOptions)``, all with one :func:`batch_key`) at once."""
+    """Run every cell (``(ControllerOptions, PlantOptions)``, all with one :func:`batch_key`) at once.
+
+    Cells that share a network (latency models both ways, seed, odometry noise, stale threshold,
+    predictor delay) share its schedule: it is computed once (a gain grid has few networks).
+    """
     if not cells:
         raise ValueError("run_batch_cells: no cells")
     t0 = time.perf_counter()
     copts = [c for c, _ in cells]
-    popts = [plant_options_for(c, p) for c, p in cells]
+    res = _Resolved()
+    scns = [res.scenario(c) for c in copts]
+    popts = [res.plant(c, p) for c, p in cells]
     built = _controllers(copts)  # validates each distinct parameter set once
-    keys = {batch_key(c, p, built[i][1]) for i, (c, p) in enumerate(zip(copts, popts))}
+    keys = {_batch_key(c, p, s, b[1]) for c, p, s, b in zip(copts, popts, scns, built)}
     if len(keys) != 1:
         raise ValueError(f"run_batch_cells: the cells need {len(keys)} batches (batch_key differs), not one")
-    for c, p in zip(copts, popts):
-        why = unsupported(c, p)
+    for c, p, s in zip(copts, popts, scns):
+        why = res.unsupported(c, p, s)
         if why:
             raise NotImplementedError(f"batch engine: {why}")
-    scn = copts[0].resolved_scenario()
+    scn = scns[0]
     steps, period = scn.steps, scn.period
     name = copts[0].controller
     predictor = copts[0].predictor
@@ -104,48 +146,75 @@ def run_batch_cells(cells: Sequence[CellSpec], *, record: bool = False, true_pos
     ctrl = make_batch_controller(name, [b[0] for b in built])
     kin = MecanumKinematics(geometry_preset(scn.geometry))
     p0 = popts[0]
-    schedules = plant_schedule([p.cmd_latency for p in popts], [p.odom_latency for p in popts], [p.seed for p in popts], steps, period, p0.watchdog)
+    # the networks: one row of the schedules per distinct one
+    net_index: dict[tuple, int] = {}
+    nets: list[tuple[ControllerOptions, PlantOptions]] = []
+    rows = np.empty(n, dtype=np.int64)
+    for i, (c, p) in enumerate(zip(copts, popts)):
+        key = (p.cmd_latency, p.odom_latency, p.seed, p.odom_noise, p.odom_noise_theta, c.stale_after, c.predict_delay)
+        r = net_index.get(key)
+        if r is None:
+            r = net_index[key] = len(nets)
+            nets.append((c, p))
+        rows[i] = r
+    schedule = plant_schedule([p.cmd_latency for _, p in nets], [p.odom_latency for _, p in nets], [p.seed for _, p in nets], steps, period, p0.watchdog)
+    noise = odometry_noise([p.seed for _, p in nets], [p.odom_noise for _, p in nets], [p.odom_noise if p.odom_noise_theta is None else p.odom_noise_theta for _, p in nets], steps + 1)
     plant = BatchPlant(
-        p0.resolved_geometry(), schedules, steps, period,
-        initial_pose=p0.initial_pose,
-        odom_noise_xy=[p.odom_noise for p in popts],
-        odom_noise_theta=[p.odom_noise if p.odom_noise_theta is None else p.odom_noise_theta for p in popts],
-        seeds=[p.seed for p in popts], keep_wheels=predictor, true_pose=true_pose,
+        p0.resolved_geometry(), schedule, rows, steps, period, initial_pose=p0.initial_pose,
+        noise=None if noise is None else np.ascontiguousarray(noise[:, :, rows]), keep_wheels=predictor, true_pose=true_pose,
     )
-    loops = [loop_schedule(s.odom_sample, s.odom_tick, s.sampled, s.ack, s.applied, steps, period, c.stale_after, c.predictor, c.predict_delay) for s, c in zip(schedules, copts)]
-    sampled = np.stack([s.sampled for s in schedules])
-    acks = np.stack([s.ack for s in schedules])
-    loop = BatchLoop(scn.trajectory, period, steps, kin, ctrl, loops, sampled, acks, predictor=predictor, record=record)
+    ls = loop_schedule(schedule.odom_sample, schedule.odom_tick, schedule.sampled, schedule.ack, schedule.applied, steps, period,
+                       np.array([c.stale_after for c, _ in nets], dtype=float), predictor, [c.predict_delay for c, _ in nets])
+    loop = BatchLoop(scn.trajectory, period, steps, kin, ctrl, ls, rows, schedule.sampled, schedule.ack, predictor=predictor, record=record)
     wheels_sent = np.zeros((steps, 4, n))
     true = np.empty((steps + 1, 3, n)) if true_pose else None
     if true is not None:
         true[0] = plant.true
     for k in range(steps):
-        wheels_sent[k] = loop.tick(k, plant.sample_pose, plant.sample_wheels, wheels_sent)
+        loop.tick(k, plant.samples, plant.sample_wheels, wheels_sent)
         plant.advance(k, wheels_sent)
         if true is not None:
             true[k + 1] = plant.true
+    per_cell, per_row = loop.results(plant.samples)
+    applied, plant_counters = _network_results(schedule, steps)
     results = []
-    parts = loop.results(plant.sample_pose)
-    for i, (c, p) in enumerate(zip(copts, popts)):
-        part = parts[i]
-        s = schedules[i]
-        applied = {
-            "cmd": {"sent": steps, "lost": s.cmd_lost, "delivered": int(s.cmd_delays.size), "delay": fast_delay_summary(s.cmd_delays)},
-            "odom": {"sent": steps + 1, "lost": s.odom_lost, "delivered": int(s.odom_delays.size), "delay": fast_delay_summary(s.odom_delays)},
-        }
-        results.append(_plain({
+    params_plain: dict[int, Any] = {}
+    for i, c in enumerate(copts):
+        r = int(rows[i])
+        params = built[i][1]
+        if id(params) not in params_plain:
+            params_plain[id(params)] = _plain(params)
+        timing = per_row["timing"][r]
+        ctr = dict(per_row["counters"][r])
+        ctr["nonfinite_commands"] = per_cell[i]["nonfinite_commands"]
+        results.append({
             "status": "ok", "reason": None, "mode": "batch",
-            "controller": {"name": c.controller, "seed": c.seed, "params": built[i][1]},
-            "metrics": part["metrics"], "timing": part["timing"], "applied_delays": applied,
-            "counters": {"controller": part["counters"], "plant": {"timeouts": s.timeouts, "dropped": s.cmd_lost, "odom_dropped": s.odom_lost}},
-        }))
+            "controller": {"name": c.controller, "seed": c.seed, "params": params_plain[id(params)]},
+            "metrics": per_cell[i]["metrics"],
+            "timing": {key: dict(v) for key, v in timing.items()},
+            "applied_delays": {d: {**v, "delay": dict(v["delay"])} for d, v in applied[r].items()},
+            "counters": {"controller": ctr, "plant": dict(plant_counters[r])},
+        })
     wall = time.perf_counter() - t0
     run = BatchRun(results, wall, steps, guards=getattr(ctrl, "guards", None))
     if record:
         run.errors, run.poses, run.commands, run.wheels = loop.errors, loop.poses, loop.tick_u, wheels_sent
     run.true_poses = true
     return run
+
+
+def _network_results(s: Schedule, steps: int) -> tuple[list[dict[str, Any]], list[dict[str, int]]]:
+    """Per network row: the ``applied_delays`` block and the plant counters, as the scalar plant's status has them."""
+    cmd = delay_summaries(s.cmd_delays, s.cmd_delivered)
+    odom = delay_summaries(s.odom_delays, s.odom_delivered)
+    applied, counters = [], []
+    for r, (cl, cd, ol, od, to) in enumerate(zip(s.cmd_lost.tolist(), s.cmd_delivered.tolist(), s.odom_lost.tolist(), s.odom_delivered.tolist(), s.timeouts.tolist())):
+        applied.append({
+            "cmd": {"sent": steps, "lost": cl, "delivered": cd, "delay": cmd[r]},
+            "odom": {"sent": steps + 1, "lost": ol, "delivered": od, "delay": odom[r]},
+        })
+        counters.append({"timeouts": to, "dropped": cl, "odom_dropped": ol})
+    return applied, counters
 
 
 def _controllers(copts: Sequence[ControllerOptions]) -> list[tuple[tuple, dict[str, Any]]]:
@@ -183,23 +252,48 @@ def _plain(obj: Any) -> Any:
     return obj
 
 
+_EMPTY_SUMMARY = {"count": 0, "mean": None, "std": None, "min": None, "p50": None, "p90": None, "p99": None, "max": None}
+
+
 def fast_delay_summary(delays: np.ndarray) -> dict[str, float | int | None]:
     """``snpid.plant_sim.latency.delay_summary`` of an array, computed the same way without a Python loop per value."""
-    n = int(delays.size)
-    if n == 0:
-        return {"count": 0, "mean": None, "std": None, "min": None, "p50": None, "p90": None, "p99": None, "max": None}
-    s = np.sort(delays)
-    listed = s.tolist()
-    mean = math.fsum(listed) / n
-    var = math.fsum(((s - mean) ** 2).tolist()) / n
+    delays = np.asarray(delays, dtype=float).reshape(1, -1)
+    return delay_summaries(delays, np.array([delays.shape[1]]))[0]
 
-    def q(p: float) -> float:
-        pos = p * (n - 1)
-        lo = int(math.floor(pos))
-        hi = min(lo + 1, n - 1)
-        return listed[lo] + (listed[hi] - listed[lo]) * (pos - lo)
 
-    return {"count": n, "mean": mean, "std": math.sqrt(var), "min": listed[0], "p50": q(0.5), "p90": q(0.9), "p99": q(0.99), "max": listed[-1]}
+def delay_summaries(delays: np.ndarray, counts: np.ndarray) -> list[dict[str, float | int | None]]:
+    """:func:`fast_delay_summary` of ``delays[i, :counts[i]]`` (in any order) for every row i.
+
+    The sort, the order statistics and the quantiles' interpolation (``p * (n - 1)``) for all rows at
+    once; the mean and the variance are ``math.fsum`` of each row's sorted values, as the scalar's.
+    """
+    out: list[dict[str, float | int | None]] = []
+    if delays.shape[0] == 0:
+        return out
+    width = max(int(counts.max(initial=0)), 1)
+    valid = np.arange(delays.shape[1])[None, :] < counts[:, None]
+    s = np.sort(np.where(valid, delays, math.inf)[:, :width] if delays.shape[1] else np.full((delays.shape[0], 1), math.inf), axis=1)
+    nm1 = np.maximum(counts - 1, 0)
+    quant = {}
+    for name, p in (("p50", 0.5), ("p90", 0.9), ("p99", 0.99)):
+        pos = p * nm1.astype(float)  # float(p * (n - 1)): an int times a float, as the scalar
+        lo = np.floor(pos).astype(np.int64)
+        hi = np.minimum(lo + 1, nm1)
+        a, b = np.take_along_axis(s, lo[:, None], axis=1)[:, 0], np.take_along_axis(s, hi[:, None], axis=1)[:, 0]
+        with np.errstate(invalid="ignore"):
+            quant[name] = (a + (b - a) * (pos - lo)).tolist()
+    mins = s[:, 0].tolist()
+    maxs = np.take_along_axis(s, nm1[:, None], axis=1)[:, 0].tolist()
+    for i, n in enumerate(counts.tolist()):
+        if n == 0:
+            out.append(dict(_EMPTY_SUMMARY))
+            continue
+        row = s[i, :n]
+        listed = row.tolist()
+        mean = math.fsum(listed) / n
+        var = math.fsum(((row - mean) ** 2).tolist()) / n
+        out.append({"count": n, "mean": mean, "std": math.sqrt(var), "min": mins[i], "p50": quant["p50"][i], "p90": quant["p90"][i], "p99": quant["p99"][i], "max": maxs[i]})
+    return out
 
 
 # ----------------------------------------------------------------------------- the zero-latency API
@@ -287,4 +381,4 @@ def simulate_batch(
     )
 
 
-__all__ = ["BatchResult", "BatchRun", "batch_key", "fast_delay_summary", "run_batch_cells", "simulate_batch", "unsupported"]
+__all__ = ["BatchResult", "BatchRun", "batch_key", "delay_summaries", "fast_delay_summary", "run_batch_cells", "simulate_batch", "unsupported"]

@@ -13,17 +13,20 @@ odometry sample per period, whatever the controller does, so the loss, delay
 and duplication of every message, when each command is applied, when the
 watchdog fires and when each sample is taken and delivered are fixed by the
 seed and the models alone. :func:`plant_schedule` computes that *schedule* up
-front; :class:`BatchPlant` then only integrates the N bases between the
-scheduled instants, with the wheel speeds of whichever command the schedule
+front for every network at once, as rows of 2-D arrays padded to the longest
+(one row per distinct (models, seed): cells of a gain grid that share a network
+share its row); :class:`BatchPlant` then only integrates the N bases between
+the scheduled instants, with the wheel speeds of whichever command the schedule
 says is applied, and records the odometry samples.
 
-Randomness: each queue's ``random.Random(seed)`` is a Mersenne Twister; its state
-is handed to numpy's ``RandomState`` (the same generator, whose ``random_sample``
-equals ``random()``), so a cell's draws come in bulk, then are consumed in the
-exact order the scalar queue consumes them (loss chain, loss, burst loss, delay
--- Python's ``uniform``, ``gauss`` with its cached second value, ``paretovariate``
--- duplication, the duplicate's delay), vectorised across cells. The base's
-odometry noise stream is drawn the same way.
+Randomness: each queue's ``random.Random(seed)`` is a Mersenne Twister; numpy's
+``RandomState`` is the same generator (seeded by the same ``init_by_array``, or
+handed Python's state), whose ``random_sample`` equals ``random()``, so a cell's
+draws come in bulk, then are consumed in the exact order the scalar queue
+consumes them (loss chain, loss, burst loss, delay -- Python's ``uniform``,
+``gauss`` with its cached second value, ``paretovariate`` -- duplication, the
+duplicate's delay), vectorised across cells. The base's odometry noise stream is
+drawn the same way.
 
 Covered: per-direction constant delay, jitter (uniform, normal, pareto),
 Bernoulli and Gilbert-Elliott loss, FIFO or reordering delivery, duplicates, the
@@ -44,8 +47,8 @@ from typing import Sequence
 
 import numpy as np
 
+from snpid.protocol.arrays import SAMPLE_ROWS, integrate_twist, twist_from_wheels
 from snpid.protocol.arrays import elementary as el
-from snpid.protocol.arrays import integrate_twist, take_cells, twist_from_wheels
 from snpid.protocol.robot import Geometry, MecanumKinematics
 
 from .latency import JITTER_DISTS, LatencyModel
@@ -56,14 +59,23 @@ NO_ACTION, STOP = -1, -2  # instant actions besides "apply command seq >= 0"
 
 
 # ----------------------------------------------------------------------------- random streams
-_MT = np.random.RandomState(0)  # a numpy Mersenne Twister, its state set per stream
+_MT = np.random.RandomState(0)  # a numpy Mersenne Twister, reseeded per stream
 
 
 def python_random_stream(seed: int | str, n: int) -> np.ndarray:
     """``n`` doubles equal to ``n`` successive ``random.Random(seed).random()`` calls."""
-    state = random.Random(seed).getstate()[1]
     rs = _MT if n else np.random.RandomState(0)
-    rs.set_state(("MT19937", np.array(state[:624], dtype=np.uint32), int(state[624])))
+    if isinstance(seed, int) and not isinstance(seed, bool) and abs(seed) >= 2**32:
+        # random.seed(int) is init_by_array over the 32-bit words of |seed|, and so is
+        # RandomState.seed(uint32 array) (a one-word array would be read as an int: other path)
+        a, words = abs(seed), []
+        while a:
+            words.append(a & 0xFFFFFFFF)
+            a >>= 32
+        rs.seed(np.array(words, dtype=np.uint32))
+    else:
+        state = random.Random(seed).getstate()[1]
+        rs.set_state(("MT19937", np.array(state[:624], dtype=np.uint32), int(state[624])))
     return rs.random_sample(n)
 
 
@@ -216,66 +228,120 @@ def _draw_machine(p: _Params, seeds: Sequence[int], m: int) -> tuple[np.ndarray,
 # ----------------------------------------------------------------------------- deliveries
 @dataclass
 class Deliveries:
-    """One cell's queue entries in delivery order: ``when`` (s), ``index`` (message), ``pushed`` (s)."""
+    """N queues' entries in ``DeliveryQueue.pop_due`` order, as rows padded with ``inf`` after ``count[i]``.
+
+    ``when`` (s), ``index`` (message), ``pushed`` (s): (N, W); ``count``, ``lost``: (N,).
+    """
 
     when: np.ndarray
     index: np.ndarray
     pushed: np.ndarray
-    lost: int
+    count: np.ndarray
+    lost: np.ndarray
 
 
-def deliveries(draws: QueueDraws, pushed: np.ndarray, reorder: np.ndarray) -> list[Deliveries]:
-    """Every cell's entries in ``DeliveryQueue.pop_due`` order (by delivery time, then push order).
+def deliveries(draws: QueueDraws, pushed: np.ndarray, reorder: np.ndarray) -> Deliveries:
+    """Every queue's entries in ``DeliveryQueue.pop_due`` order (by delivery time, then push order).
 
     ``pushed``: (N, m) push times; ``reorder``: (N,) bool. FIFO delivery is the running maximum of
-    the raw times over the entries in push order (a copy right after its original).
+    the raw times over the entries in push order (a copy right after its original), so FIFO rows are
+    in order already; only rows that reorder or lost messages are sorted (stably).
     """
     n, m = pushed.shape
-    raw = np.empty((n, 2 * m))
-    raw[:, 0::2] = pushed + draws.delay
-    raw[:, 1::2] = pushed + draws.delay2
+    if draws.dup.any():
+        raw = np.empty((n, 2 * m))
+        raw[:, 0::2] = pushed + draws.delay
+        raw[:, 1::2] = pushed + draws.delay2
+        t_push = np.repeat(pushed, 2, axis=1)
+        index = np.broadcast_to(np.arange(2 * m) // 2, (n, 2 * m))
+    else:
+        raw = pushed + draws.delay
+        t_push = pushed
+        index = np.broadcast_to(np.arange(m), (n, m))
     present = ~np.isnan(raw)
     fifo = np.maximum.accumulate(np.where(present, raw, -math.inf), axis=1)
     when = np.where(present, np.where(reorder[:, None], raw, fifo), math.inf)
-    order = np.argsort(when, axis=1, kind="stable")
-    when = np.take_along_axis(when, order, axis=1)
-    index = order // 2
-    t_push = np.take_along_axis(np.repeat(pushed, 2, axis=1), order, axis=1)
-    counts = present.sum(axis=1)
-    lost = draws.lost.sum(axis=1)
-    return [Deliveries(when[i, :c], index[i, :c], t_push[i, :c], int(lost[i])) for i, c in enumerate(counts)]
+    count = present.sum(axis=1)
+    width = int(count.max(initial=0))
+    need = reorder | (count < raw.shape[1])
+    if need.any():
+        rows = np.flatnonzero(need)
+        order = np.argsort(when[rows], axis=1, kind="stable")
+        index, t_push = np.array(index), np.array(np.broadcast_to(t_push, raw.shape))
+        when[rows] = np.take_along_axis(when[rows], order, axis=1)
+        index[rows] = np.take_along_axis(index[rows], order, axis=1)
+        t_push[rows] = np.take_along_axis(t_push[rows], order, axis=1)
+    t_push = np.broadcast_to(t_push, raw.shape)
+    return Deliveries(when[:, :width], np.ascontiguousarray(index[:, :width]), np.ascontiguousarray(t_push[:, :width]), count, draws.lost.sum(axis=1))
+
+
+def _grid_floor(t: np.ndarray, period: float) -> np.ndarray:
+    """The largest integer j with ``j * period <= t`` (t finite, >= 0), exactly as the comparisons go."""
+    j = np.floor(t / period)
+    j -= j * period > t
+    j += (j + 1.0) * period <= t
+    return j.astype(np.int64)
+
+
+def _grid_ceil(t: np.ndarray, period: float) -> np.ndarray:
+    """The smallest integer k with ``k * period >= t`` (t finite, >= 0): ``searchsorted(k * period, t)``."""
+    k = np.ceil(t / period)
+    k -= (k - 1.0) * period >= t
+    k += k * period < t
+    return k.astype(np.int64)
+
+
+def _shift_right(a: np.ndarray, fill: float | int) -> np.ndarray:
+    """``a`` moved one column right along axis 1, ``fill`` in the first column."""
+    out = np.empty_like(a)
+    out[:, 0] = fill
+    out[:, 1:] = a[:, :-1]
+    return out
 
 
 # ----------------------------------------------------------------------------- the schedule
 @dataclass
-class CellSchedule:
-    """Everything the impairment decides for one cell's lockstep run (see :func:`plant_schedule`).
+class Schedule:
+    """Everything the impairment decides for N networks' lockstep runs, as rows (see :func:`plant_schedule`).
 
-    ``instants``: sorted instants (s) at which the plant's discrete events happen (deliveries, the
-    watchdog), ``action``: what each does to the setpoints (command seq applied, ``STOP`` or
-    ``NO_ACTION``), ``early``: the sample taken at that instant by the 1 ns snap (-1 none).
-    Per sample j = 0..steps: ``sampled`` (s), ``ack`` (seq of the last command applied before it,
-    -1 none), ``applied`` (when that command was applied, s), ``source`` (what drives the wheels
-    then: a seq, or ``STOP``/``NO_ACTION`` = standing). ``odom``: the odometry entries in delivery
-    order with the tick that receives each (``tick``; ``steps`` = delivered by the last step,
-    never read; larger = never delivered).
+    Per row i (padded after the counts):
+
+    * ``inst`` (N, W): the sorted distinct instants (s) at which the plant's discrete events happen
+      (deliveries, the watchdog), ``inf`` after ``n_inst[i]``; ``action``: what each does to the
+      setpoints (command seq applied, ``STOP`` or ``NO_ACTION``); ``early``: the sample taken at that
+      instant by the 1 ns snap (-1 none); ``ptr`` (N, steps + 1): the instants before ``k * period``.
+    * per sample j = 0..steps: ``sampled`` (s), ``ack`` (seq of the last command applied before it,
+      -1 none), ``applied`` (when that command was applied, s; NaN none).
+    * ``odom_sample``/``odom_tick`` (N, W2): the odometry entries in delivery order, the sample of
+      each and the tick that receives it (``steps`` = delivered by the last step, never read; larger
+      = never delivered), ``odom_count`` of them.
+    * ``cmd_delays`` (N, Wc) and ``odom_delays`` (N, W2): the delays applied to what was delivered by
+      the end (NaN elsewhere), ``cmd_delivered``/``odom_delivered`` of them; ``cmd_lost``,
+      ``odom_lost``, ``timeouts`` (N,).
     """
 
-    instants: np.ndarray
+    inst: np.ndarray
+    n_inst: np.ndarray
     action: np.ndarray
     early: np.ndarray
+    ptr: np.ndarray
     sampled: np.ndarray
     ack: np.ndarray
     applied: np.ndarray
-    source: np.ndarray
     odom_sample: np.ndarray
-    odom_when: np.ndarray
     odom_tick: np.ndarray
+    odom_count: np.ndarray
     cmd_delays: np.ndarray
+    cmd_delivered: np.ndarray
     odom_delays: np.ndarray
-    cmd_lost: int
-    odom_lost: int
-    timeouts: int
+    odom_delivered: np.ndarray
+    cmd_lost: np.ndarray
+    odom_lost: np.ndarray
+    timeouts: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.n_inst.size)
 
 
 def plant_schedule(
@@ -285,7 +351,7 @@ def plant_schedule(
     steps: int,
     period: float,
     watchdog: float | None,
-) -> list[CellSchedule]:
+) -> Schedule:
     """The lockstep schedule of N plants (``YoubotPlant(..., seed=seeds[i], t0=0)``) over ``steps`` ticks.
 
     Tick k sends command k at ``k * period``; the plant samples at ``j * period`` (its odometry
@@ -293,85 +359,101 @@ def plant_schedule(
     """
     n = len(seeds)
     derived = [derive_seeds(int(s), 3) for s in seeds]
-    t_cmd = np.arange(steps) * period
     t_end = steps * period
-    cmd_draws = draw_queues(cmd_models, [d[0] for d in derived], steps)
+    t_cmd = np.broadcast_to(np.arange(steps) * period, (n, steps))
+    cmd = deliveries(draw_queues(cmd_models, [d[0] for d in derived], steps), t_cmd, np.array([m.reorder for m in cmd_models], dtype=bool))
     wd = None if (watchdog is None or watchdog == 0.0 or math.isinf(watchdog)) else float(watchdog)
-    reorder_cmd = np.array([m.reorder for m in cmd_models], dtype=bool)
-    pre = [_cell_commands(dl, t_end, wd, steps, period) for dl in deliveries(cmd_draws, np.broadcast_to(t_cmd, (n, steps)), reorder_cmd)]
+    sch = _commands(cmd, t_end, wd, steps, period)
     # the odometry queue: samples pushed when taken
-    sampled = np.stack([p["sampled"] for p in pre]) if n else np.zeros((0, steps + 1))
-    odom_draws = draw_queues(odom_models, [d[1] for d in derived], steps + 1)
-    out = []
-    tick_times = np.arange(steps + 2) * period
-    odom = deliveries(odom_draws, sampled, np.array([m.reorder for m in odom_models], dtype=bool))
-    for i in range(n):
-        c = pre[i]
-        od = odom[i]
-        tick = np.searchsorted(tick_times, od.when, side="left")  # first k with when <= k * period
-        popped = tick <= steps
-        out.append(
-            CellSchedule(
-                instants=c["instants"], action=c["action"], early=c["early"], sampled=c["sampled"], ack=c["ack"], applied=c["applied"], source=c["source"],
-                odom_sample=od.index, odom_when=od.when, odom_tick=tick,
-                cmd_delays=c["cmd_delays"], odom_delays=(od.when - od.pushed)[popped], cmd_lost=c["cmd_lost"], odom_lost=od.lost, timeouts=c["timeouts"],
-            )
-        )
-    return out
+    odom = deliveries(draw_queues(odom_models, [d[1] for d in derived], steps + 1), sch["sampled"], np.array([m.reorder for m in odom_models], dtype=bool))
+    fin = np.isfinite(odom.when)
+    tick = np.where(fin, _grid_ceil(np.where(fin, odom.when, 0.0), period), steps + 2)
+    tick = np.minimum(tick, steps + 2)  # searchsorted over the tick times 0 .. (steps + 1) * period
+    popped = tick <= steps
+    return Schedule(
+        odom_sample=odom.index, odom_tick=tick, odom_count=odom.count,
+        odom_delays=np.where(popped, odom.when - odom.pushed, math.nan), odom_delivered=popped.sum(axis=1), odom_lost=odom.lost,
+        **sch,
+    )
 
 
-def _cell_commands(dl: Deliveries, t_end: float, watchdog: float | None, steps: int, period: float) -> dict:
-    """Applications, watchdog, instants and the samples' view of them, for one cell."""
-    due = dl.when <= t_end  # popped by the end of the run
-    when, seq = dl.when[due], dl.index[due]
-    prior = np.concatenate(([-1], np.maximum.accumulate(seq)[:-1])) if seq.size else seq
-    applied = seq > prior  # newer than every earlier delivery: applied; else late or a duplicate
-    a_t, a_seq = when[applied], seq[applied]
-    # the watchdog: after each application (and from t0) a deadline; it fires if nothing is applied by then
-    fires = np.zeros(0)
+def _commands(dl: Deliveries, t_end: float, watchdog: float | None, steps: int, period: float) -> dict:
+    """Applications, watchdog, instants and the samples' view of them, for every row at once."""
+    n = dl.when.shape[0]
+    when, seq = dl.when, dl.index
+    due = when <= t_end  # popped by the end of the run (a prefix of each row)
+    prior = _shift_right(np.maximum.accumulate(np.where(due, seq, -1), axis=1), -1) if when.shape[1] else seq
+    applied = due & (seq > prior)  # newer than every earlier delivery: applied; else late or a duplicate
+    ev_t = np.where(due, when, math.inf)
+    ev_seq = np.where(applied, seq, -1)
+    ev_fire = np.zeros(when.shape, dtype=bool)
     if watchdog is not None:
-        deadlines = np.concatenate(([0.0 + watchdog], a_t + watchdog))
-        nxt = np.concatenate((a_t, [math.inf]))
-        hit = (deadlines < nxt) & (deadlines <= t_end)
-        fires = deadlines[hit]
-    inst = np.unique(np.concatenate((when, fires)))
-    action = np.full(inst.size, NO_ACTION, dtype=np.int64)
-    if fires.size:
-        action[np.searchsorted(inst, fires)] = STOP
-    if a_t.size:  # the last command applied at an instant wins (an application resets the watchdog first)
-        pos = np.searchsorted(inst, a_t)
-        action[pos] = a_seq  # numpy assigns in order: the last duplicate index wins
+        # after each application (and from t0) a deadline; it fires if nothing is applied by then
+        a_when = np.where(applied, when, math.inf)
+        nxt_incl = np.minimum.accumulate(a_when[:, ::-1], axis=1)[:, ::-1]  # the first application from here on
+        nxt = np.concatenate((nxt_incl[:, 1:], np.full((n, 1), math.inf)), axis=1)
+        deadline = when + watchdog
+        fire = applied & (deadline < nxt) & (deadline <= t_end)
+        first = nxt_incl[:, 0] if when.shape[1] else np.full(n, math.inf)
+        d0 = 0.0 + watchdog
+        fire0 = (d0 < first) & (d0 <= t_end)
+        if fire.any() or fire0.any():
+            f_t = np.concatenate((np.where(fire0, d0, math.inf)[:, None], np.where(fire, deadline, math.inf)), axis=1)
+            ev_t = np.concatenate((ev_t, f_t), axis=1)
+            ev_seq = np.concatenate((ev_seq, np.full(f_t.shape, -1, dtype=ev_seq.dtype)), axis=1)
+            ev_fire = np.concatenate((ev_fire, np.isfinite(f_t)), axis=1)
+            rows = np.flatnonzero(np.isfinite(f_t).any(axis=1))
+            order = np.argsort(ev_t[rows], axis=1, kind="stable")
+            ev_t[rows] = np.take_along_axis(ev_t[rows], order, axis=1)
+            ev_seq[rows] = np.take_along_axis(ev_seq[rows], order, axis=1)
+            ev_fire[rows] = np.take_along_axis(ev_fire[rows], order, axis=1)
+    timeouts = ev_fire.sum(axis=1)
+    # the distinct instants: runs of equal event times; the last command applied at an instant wins
+    # (applied seqs increase along a row: the run's maximum), else the watchdog's STOP, else nothing
+    fin = np.isfinite(ev_t)
+    new = fin & (ev_t != _shift_right(ev_t, -math.inf)) if ev_t.shape[1] else fin
+    n_inst = new.sum(axis=1)
+    width = max(int(n_inst.max(initial=0)), 1)
+    inst = np.full((n, width), math.inf)
+    action = np.full((n, width), NO_ACTION, dtype=np.int64)
+    starts = np.flatnonzero(new)
+    if starts.size:
+        col = (np.cumsum(new, axis=1) - 1).ravel()[starts]
+        row = starts // ev_t.shape[1]
+        top = np.maximum.reduceat(ev_seq.ravel(), starts)
+        fired = np.add.reduceat(ev_fire.ravel().astype(np.int64), starts) > 0
+        inst[row, col] = ev_t.ravel()[starts]
+        action[row, col] = np.where(top >= 0, top, np.where(fired, STOP, NO_ACTION))
     # samples: at j * period, or at an instant up to 1 ns before it (the plant's snap)
-    j = np.arange(steps + 1)
-    sampled = j * period
-    if inst.size:
-        base = np.floor(inst / period).astype(np.int64)
-        early = np.full(inst.size, -1, dtype=np.int64)
-        for cand in (base, base + 1):
-            ts = cand * period
-            ok = (ts > inst) & (ts <= inst + SAMPLE_SNAP) & (cand >= 1) & (cand <= steps) & (early < 0)
-            early = np.where(ok, cand, early)
-        hit = np.flatnonzero(early >= 0)
-        js, first = np.unique(early[hit], return_index=True)  # the first such instant takes the sample
-        early = np.full(inst.size, -1, dtype=np.int64)
-        early[hit[first]] = js
-        sampled[js] = inst[hit[first]]
-    else:
-        early = np.zeros(0, dtype=np.int64)
+    fin_i = np.isfinite(inst)
+    safe = np.where(fin_i, inst, 0.0)
+    base = np.floor(safe / period).astype(np.int64)
+    early = np.full(inst.shape, -1, dtype=np.int64)
+    for cand in (base, base + 1):
+        ts = cand * period
+        ok = fin_i & (ts > inst) & (ts <= inst + SAMPLE_SNAP) & (cand >= 1) & (cand <= steps) & (early < 0)
+        early = np.where(ok, cand, early)
+    early = np.where((early >= 0) & (early != _shift_right(np.maximum.accumulate(early, axis=1), -1)), early, -1)  # the first such instant takes it
+    sampled = np.tile(np.arange(steps + 1) * period, (n, 1))
+    er, ec = np.nonzero(early >= 0)
+    sampled[er, early[er, ec]] = inst[er, ec]
+    # instants strictly before each tick time k * period, by counting each instant's grid slot
+    slot = np.where(fin_i, _grid_floor(safe, period) + 1, steps + 1)  # counted from tick `slot` on
+    slot = np.minimum(slot, steps + 1)
+    counts = np.bincount((np.arange(n)[:, None] * (steps + 2) + slot).ravel(), minlength=n * (steps + 2)).reshape(n, steps + 2)
+    ptr = np.cumsum(counts, axis=1)[:, : steps + 1]
     # what a sample reports: the state just before its instant's events
-    before = np.searchsorted(inst, sampled, side="left")  # instants strictly earlier
+    before = ptr.copy()
+    before[er, early[er, ec]] = ec
     acted = action >= 0
-    a_idx = np.concatenate(([-1], np.maximum.accumulate(np.where(acted, np.arange(inst.size), -1)))) if inst.size else np.array([-1])
-    last_app = a_idx[before]
-    ack = np.where(last_app >= 0, action[np.maximum(last_app, 0)] if inst.size else -1, -1)
-    applied_at = np.where(last_app >= 0, inst[np.maximum(last_app, 0)] if inst.size else math.nan, math.nan)
-    changed = action != NO_ACTION
-    s_idx = np.concatenate(([-1], np.maximum.accumulate(np.where(changed, np.arange(inst.size), -1)))) if inst.size else np.array([-1])
-    last_change = s_idx[before]
-    source = np.where(last_change >= 0, action[np.maximum(last_change, 0)] if inst.size else NO_ACTION, NO_ACTION)
+    last_acted = np.maximum.accumulate(np.where(acted, np.arange(width), -1), axis=1)
+    la = np.where(before > 0, np.take_along_axis(last_acted, np.maximum(before - 1, 0), axis=1), -1)
+    lai = np.maximum(la, 0)
+    ack = np.where(la >= 0, np.take_along_axis(action, lai, axis=1), -1)
+    applied_at = np.where(la >= 0, np.take_along_axis(inst, lai, axis=1), math.nan)
     return {
-        "instants": inst, "action": action, "early": early, "sampled": sampled, "ack": ack.astype(np.int64), "applied": applied_at, "source": source.astype(np.int64),
-        "cmd_delays": dl.when[due] - dl.pushed[due], "cmd_lost": dl.lost, "timeouts": int(fires.size),
+        "inst": inst, "n_inst": n_inst, "action": action, "early": early, "ptr": ptr, "sampled": sampled, "ack": ack, "applied": applied_at,
+        "cmd_delays": np.where(due, when - dl.pushed, math.nan), "cmd_delivered": due.sum(axis=1), "cmd_lost": dl.lost, "timeouts": timeouts,
     }
 
 
@@ -386,6 +468,26 @@ def unsupported(*, motor_lag: float = 0.0, quantize_rpm: bool = False, encoder_t
     return None
 
 
+def odometry_noise(seeds: Sequence[int], xy: Sequence[float], theta: Sequence[float], samples: int) -> np.ndarray | None:
+    """The base's noise stream (``KinematicBase.sample_odometry``) of N plants, drawn in bulk: (samples, 3, N).
+
+    None when no plant has noise.
+    """
+    xy, theta = np.asarray(xy, dtype=float), np.asarray(theta, dtype=float)
+    if not (xy > 0.0).any() and not (theta > 0.0).any():
+        return None
+    out = np.zeros((samples, 3, len(seeds)))
+    for i, s in enumerate(seeds):
+        axes = ([0, 1] if xy[i] > 0.0 else []) + ([2] if theta[i] > 0.0 else [])
+        if not axes:
+            continue
+        count = len(axes) * samples
+        z = gauss_pairs(python_random_stream(derive_seeds(int(s), 3)[2], 2 * ((count + 1) // 2)))[:count].reshape(samples, len(axes))
+        sigma = np.array([xy[i] if a < 2 else theta[i] for a in axes])
+        out[:, axes, i] = 0.0 + z * sigma
+    return out
+
+
 # ----------------------------------------------------------------------------- the bases
 class BatchPlant:
     """N ideal kinematic bases stepped through their schedules, one control period per :meth:`advance`.
@@ -393,129 +495,219 @@ class BatchPlant:
     ``KinematicBase`` with ``motor_lag=0`` and no quantisation: each wheel is clamped to the limit
     when a command is applied and held until the next scheduled change; between scheduled instants
     the odometry is integrated from the wheel-angle increments exactly as the scalar base does
-    (``_move`` then ``_update_odometry``). Samples (pose with noise, and the wheel speeds when
-    ``keep_wheels``) go into ``sample_pose`` (steps + 1, 3, N) and ``sample_wheels``.
+    (``_move`` then ``_update_odometry``).
+
+    Cell ``i`` runs the schedule's row ``rows[i]`` (cells that share a network share a row). Tick k
+    is a fixed list of *slots*: one per instant of the row with the most instants in
+    ``[k T, (k + 1) T)`` (cells with fewer stay put: a zero step), then the step to ``(k + 1) T``;
+    every slot's step, action and snapped sample are computed up front for all rows.
+
+    Samples go into ``samples`` (steps + 1, 5, N): x, y, theta as reported (noise included) and
+    sin, cos of that theta (the controller's J(theta) reuses them: the same function of the same
+    number), and with ``keep_wheels`` the wheel speeds then into ``sample_wheels`` (steps + 1, 4, N).
     """
 
     def __init__(
         self,
         geometry: Geometry,
-        schedules: Sequence[CellSchedule],
+        schedule: Schedule,
+        rows: np.ndarray,
         steps: int,
         period: float,
         *,
         initial_pose: Sequence[float],
-        odom_noise_xy: Sequence[float] | None = None,
-        odom_noise_theta: Sequence[float] | None = None,
-        seeds: Sequence[int] | None = None,
+        noise: np.ndarray | None = None,
         keep_wheels: bool = False,
         true_pose: bool = False,
     ) -> None:
-        n = len(schedules)
+        rows = np.asarray(rows, dtype=np.int64)
+        n = rows.size
         self.n, self.steps, self.period = n, steps, period
         self.kinematics = MecanumKinematics(geometry)
         self.limit = geometry.wheel_limit
-        width = max([s.instants.size for s in schedules] + [1])
-        self.inst = np.full((n, width + 1), math.inf)
-        self.act = np.full((n, width + 1), NO_ACTION, dtype=np.int64)
-        self.early = np.full((n, width + 1), -1, dtype=np.int64)
-        ticks = np.arange(steps + 1) * period
-        self.ptr = np.empty((steps + 1, n), dtype=np.int64)
-        for i, s in enumerate(schedules):
-            k = s.instants.size
-            self.inst[i, :k], self.act[i, :k], self.early[i, :k] = s.instants, s.action, s.early
-            self.ptr[:, i] = np.searchsorted(s.instants, ticks, side="left")
-        self.rounds = (self.ptr[1:] - self.ptr[:-1]).max(axis=1) if n else np.zeros(steps, dtype=np.int64)
-        self.rows = np.arange(n)
-        self.row_base = self.rows * (width + 1)
-        self.inst_flat, self.act_flat, self.early_flat = self.inst.ravel(), self.act.ravel(), self.early.ravel()
-        self.any_early = bool((self.early >= 0).any())
+        self.rows = None if (schedule.n == n and np.array_equal(rows, np.arange(n))) else rows
+        self._slots(schedule, steps, period)
         x0, y0, th0 = (float(v) for v in initial_pose)
-        self.ox, self.oy, self.oth = np.full(n, x0), np.full(n, y0), np.full(n, th0)
-        self.sincos = (el.sin(self.oth), el.cos(self.oth))
-        self.true = np.stack((self.ox.copy(), self.oy.copy(), self.oth.copy())) if true_pose else None
+        # the odometry pose and the sin, cos of its heading: rows of one array, so a sample is one copy
+        self.state = np.array([np.full(n, x0), np.full(n, y0), np.full(n, th0), el.sin(np.full(n, th0)), el.cos(np.full(n, th0))])
+        self.true = np.stack((self.state[0].copy(), self.state[1].copy(), self.state[2].copy())) if true_pose else None
         self.angles = np.zeros((4, n))
+        self._angles = np.zeros((4, n))
+        self._dphi = np.zeros((4, n))
+        self._d = np.zeros((4, n))
         self.setpoint = np.zeros((4, n))
-        self.t = np.zeros(n)
-        self.sample_pose = np.empty((steps + 1, 3, n))
+        self._wheel_index = np.arange(4)[:, None] * n + np.arange(n)  # flat offsets of a (4, N) command
+        self.samples = np.empty((steps + 1, SAMPLE_ROWS, n))
         self.sample_wheels = np.zeros((steps + 1, 4, n)) if keep_wheels else None
-        self.noise = self._noise(odom_noise_xy, odom_noise_theta, seeds)
-        self._sample(0, np.ones(n, dtype=bool))
+        self.noise = noise
+        self.noise_theta = noise is not None and bool(np.any(noise[:, 2] != 0.0))
+        self._sample(0)
 
-    def _noise(self, xy: Sequence[float] | None, th: Sequence[float] | None, seeds: Sequence[int] | None) -> np.ndarray | None:
-        """The base's noise stream (``KinematicBase.sample_odometry``), drawn in bulk: (steps + 1, 3, N)."""
-        xy = np.zeros(self.n) if xy is None else np.asarray(xy, dtype=float)
-        th = np.zeros(self.n) if th is None else np.asarray(th, dtype=float)
-        if not (xy > 0.0).any() and not (th > 0.0).any():
-            return None
-        assert seeds is not None
-        out = np.zeros((self.steps + 1, 3, self.n))
-        for i, s in enumerate(seeds):
-            axes = ([0, 1] if xy[i] > 0.0 else []) + ([2] if th[i] > 0.0 else [])
-            if not axes:
-                continue
-            count = len(axes) * (self.steps + 1)
-            z = gauss_pairs(python_random_stream(derive_seeds(int(s), 3)[2], 2 * ((count + 1) // 2)))[:count].reshape(self.steps + 1, len(axes))
-            sigma = np.array([xy[i] if a < 2 else th[i] for a in axes])
-            out[:, axes, i] = 0.0 + z * sigma
-        return out
+    @property
+    def sample_pose(self) -> np.ndarray:
+        """(steps + 1, 3, N): the reported poses."""
+        return self.samples[:, :3]
 
-    def _sample(self, j: int | np.ndarray, mask: np.ndarray) -> None:
-        """Record the odometry sample ``j`` (an int, or per cell) of the cells in ``mask``."""
-        if isinstance(j, (int, np.integer)):
-            pose = self.sample_pose[j]
-            if mask.all():
-                pose[0], pose[1], pose[2] = self.ox, self.oy, self.oth
-                if self.noise is not None:
-                    pose += self.noise[j]
-                if self.sample_wheels is not None:
-                    self.sample_wheels[j] = self.setpoint
-                return
-            js = np.full(self.n, j)
+    def _slots(self, s: Schedule, steps: int, period: float) -> None:
+        """Every slot's step ``dt``, action and snapped sample, (slots, rows) arrays; per slot what acts."""
+        per_tick = s.ptr[:, 1:] - s.ptr[:, :-1]  # (rows, steps): instants in [k T, (k + 1) T)
+        rounds = per_tick.max(axis=0) if s.n else np.zeros(steps, dtype=np.int64)
+        width = rounds + 1  # the instants' slots, then the step to (k + 1) T
+        self.slot0 = np.concatenate(([0], np.cumsum(width)))
+        total = int(self.slot0[-1])
+        tick = np.repeat(np.arange(steps), width)
+        r = np.arange(total) - self.slot0[tick]  # round within the tick
+        final = r == rounds[tick]
+        lo = s.ptr[:, tick]  # (rows, slots)
+        cnt = per_tick[:, tick]
+        valid = (r[None, :] < cnt) & ~final[None, :]
+        rowi = np.arange(s.n)[:, None]
+        at = np.minimum(lo + np.minimum(r[None, :], cnt - 1), s.inst.shape[1] - 1)
+        start = tick * period  # a tick starts at k * period (the previous one ended there)
+        # the time after each slot: its instant; padding slots stay at the last instant of the tick
+        t_after = np.where(cnt > 0, s.inst[rowi, np.maximum(at, 0)], start[None, :])
+        t_after = np.where(final[None, :], ((tick + 1) * period)[None, :], t_after)
+        first = r == 0
+        t_before = np.where(first[None, :], start[None, :], np.concatenate((start[None, :1].repeat(s.n, axis=0), t_after[:, :-1]), axis=1))
+        self.dt = (t_after - t_before).T.copy()  # (slots, rows); exactly 0.0 where a cell stays put
+        self.act = np.where(valid, s.action[rowi, np.maximum(at, 0)], NO_ACTION).T.astype(np.int64)
+        self.early = np.where(valid, s.early[rowi, np.maximum(at, 0)], -1).T.astype(np.int64)
+        self.moves = (self.dt != 0.0).any(axis=1).tolist()
+        self.applies = (self.act >= 0).any(axis=1).tolist()
+        self.stops = (self.act == STOP).any(axis=1).tolist()
+        self.earlies = (self.early >= 0).any(axis=1).tolist()
+
+    def _cells(self, a: np.ndarray) -> np.ndarray:
+        """A per-row array as per-cell."""
+        return a if self.rows is None else a.take(self.rows)
+
+    def _sample(self, j: int, keep: np.ndarray | None = None) -> None:
+        """Record sample ``j`` of every cell (but those in ``keep``: taken early)."""
+        out = self.samples[j]
+        if keep is None:
+            out[...] = self.state
         else:
-            js = j
-        cells = np.flatnonzero(mask)
-        jj = js[cells]
-        for a, v in enumerate((self.ox, self.oy, self.oth)):
-            val = v[cells]
-            if self.noise is not None:
-                val = val + self.noise[jj, a, cells]
-            self.sample_pose[jj, a, cells] = val
+            np.copyto(out, self.state, where=~keep)
+        if self.noise is not None:
+            self._add_noise(out, self.noise[j], keep)
         if self.sample_wheels is not None:
-            for w in range(4):
-                self.sample_wheels[jj, w, cells] = self.setpoint[w, cells]
+            if keep is None:
+                self.sample_wheels[j] = self.setpoint
+            else:
+                np.copyto(self.sample_wheels[j], self.setpoint, where=~keep)
+
+    def _add_noise(self, out: np.ndarray, noise: np.ndarray, keep: np.ndarray | None) -> None:
+        pose = out[:3] + noise
+        if keep is None:
+            out[:3] = pose
+        else:
+            np.copyto(out[:3], pose, where=~keep)
+        if self.noise_theta:  # the reported heading moved: its own sin, cos
+            th = out[2]
+            if keep is None:
+                out[3], out[4] = el.sin(th), el.cos(th)
+            else:
+                np.copyto(out[3], el.sin(th), where=~keep)
+                np.copyto(out[4], el.cos(th), where=~keep)
+
+    def _sample_early(self, early: np.ndarray) -> None:
+        """Record the samples the snap brings forward to this instant (``early`` >= 0: the sample index)."""
+        cells = np.flatnonzero(early >= 0)
+        j = early[cells]
+        st = self.state[:, cells]
+        if self.noise is not None:
+            st = st.copy()
+            st[:3] = st[:3] + self.noise[j, :, cells].T
+            if self.noise_theta:
+                st[3], st[4] = el.sin(st[2]), el.cos(st[2])
+        self.samples[j, :, cells] = st.T
+        if self.sample_wheels is not None:
+            self.sample_wheels[j, :, cells] = self.setpoint[:, cells].T
 
     def _move(self, dt: np.ndarray) -> None:
-        """Hold the setpoints for ``dt`` (per cell, 0 = unchanged): ``KinematicBase._move``."""
+        """Hold the setpoints for ``dt`` (per cell, 0 = unchanged): ``KinematicBase._move`` without lag."""
         kin = self.kinematics
-        w = self.setpoint
-        dphi = w * dt
+        dphi = np.multiply(self.setpoint, dt, out=self._dphi)
         if self.true is not None:
             with np.errstate(divide="ignore", invalid="ignore"):
                 vx, vy, om = twist_from_wheels(kin, dphi / dt)
             p = self.true
-            moved = dt > 0.0
             x1, y1, t1, _ = integrate_twist(p[0], p[1], p[2], vx, vy, om, dt)
-            self.true = np.where(moved, np.stack((x1, y1, t1)), p)
+            self.true = np.where(dt > 0.0, np.stack((x1, y1, t1)), p)
         last = self.angles
-        angles = last + dphi
-        d = angles - last  # the encoder increment, as the scalar odometry computes it
-        self.angles = angles
+        angles = np.add(last, dphi, out=self._angles)
+        d = np.subtract(angles, last, out=self._d)  # the encoder increment, as the scalar odometry computes it
+        self.angles, self._angles = angles, last
         dx, dy, dth = twist_from_wheels(kin, d)
-        self.ox, self.oy, self.oth, self.sincos = integrate_twist(self.ox, self.oy, self.oth, dx, dy, dth, 1.0, self.sincos)
+        self._odometry(dx, dy, dth)
 
-    def _act(self, action: np.ndarray, wheels: np.ndarray) -> None:
+    def _odometry(self, dx: np.ndarray, dy: np.ndarray, dth: np.ndarray) -> None:
+        """``integrate_twist(x, y, theta, dx, dy, dth, 1.0)`` on the odometry pose, in place, with its sin, cos.
+
+        The same operations as ``snpid.protocol.robot.integrate_twist`` with ``dt = 1.0`` (its
+        products by 1.0 are exact and left out). Trigonometry only where the argument is new: where
+        ``dth`` is 0 the heading and its sin, cos stay (and the midpoint's angle is the heading).
+        """
+        st = self.state
+        x, y, th, s0, c0 = st[0], st[1], st[2], st[3], st[4]
+        n = self.n
+        th1 = th + dth
+        turn = (dth != 0.0) | (th == 0.0)  # (0.0 + -0.0 changes the zero's sign: recompute there)
+        k = int(np.count_nonzero(turn))
+        if k == n:
+            s1, c1 = el.sin(th1), el.cos(th1)
+        elif k:
+            idx = np.flatnonzero(turn)
+            a = th1.take(idx)
+            s1, c1 = s0.copy(), c0.copy()
+            s1.put(idx, el.sin(a))
+            c1.put(idx, el.cos(a))
+        else:
+            s1, c1 = s0, c0
+        small = np.abs(dth) < 1e-6
+        ns = int(np.count_nonzero(small))
+        if ns < n:
+            ds = s1 - s0
+            x1 = x + (dx * ds + dy * (c1 - c0)) / dth
+            y1 = y + (dx * (c0 - c1) + dy * ds) / dth
+        if ns:
+            mid = small & turn
+            km = int(np.count_nonzero(mid))
+            if km:
+                tm = th + 0.5 * dth
+                if km == n:
+                    cm, sm = el.cos(tm), el.sin(tm)
+                else:
+                    idx = np.flatnonzero(mid)
+                    a = tm.take(idx)
+                    cm, sm = c0.copy(), s0.copy()
+                    cm.put(idx, el.cos(a))
+                    sm.put(idx, el.sin(a))
+            else:
+                cm, sm = c0, s0
+            f = 1.0 - dth * dth / 24.0
+            xm = x + f * (cm * dx - sm * dy)
+            ym = y + f * (sm * dx + cm * dy)
+            if ns == n:
+                x1, y1 = xm, ym
+            else:
+                np.copyto(x1, xm, where=small)
+                np.copyto(y1, ym, where=small)
+        st[0], st[1], st[2] = x1, y1, th1
+        if k:
+            st[3], st[4] = s1, c1
+
+    def _act(self, action: np.ndarray, wheels: np.ndarray, stops: bool) -> None:
         """Apply the instants' actions: a command's wheels (clamped), STOP, or nothing."""
         apply = action >= 0
-        if apply.any():
-            w = take_cells(wheels, np.maximum(action, 0))  # (4, N): each cell's own command
-            lim = self.limit
-            if lim < math.inf:
-                w = np.where(w > lim, lim, np.where(w < -lim, -lim, w))
-            self.setpoint = np.where(apply, w, self.setpoint)
-        stop = action == STOP
-        if stop.any():
-            self.setpoint = np.where(stop, 0.0, self.setpoint)
+        flat = wheels.reshape(-1)
+        w = flat.take(np.maximum(action, 0) * (4 * self.n) + self._wheel_index)  # (4, N): each cell's own command
+        lim = self.limit
+        if lim < math.inf:
+            w = np.where(w > lim, lim, np.where(w < -lim, -lim, w))
+        np.copyto(self.setpoint, w, where=apply)
+        if stops:
+            np.copyto(self.setpoint, 0.0, where=action == STOP)
 
     def advance(self, k: int, wheels: np.ndarray) -> None:
         """From ``k * period`` to ``(k + 1) * period``; ``wheels`` (ticks, 4, N) holds every command sent so far.
@@ -524,28 +716,19 @@ class BatchPlant:
         then apply its action (``YoubotPlant.advance``: sample, then discrete events). The actions
         at ``(k + 1) * period`` itself wait for the next call: the sample there is taken first.
         """
-        until = (k + 1) * self.period
-        lo, hi = self.ptr[k], self.ptr[k + 1]
         taken = None
-        width = self.inst.shape[1]
-        for r in range(int(self.rounds[k])):
-            idx = lo + r
-            valid = idx < hi
-            flat = self.row_base + np.where(valid, idx, width - 1)  # the last column is padding
-            tau = np.where(valid, self.inst_flat.take(flat), self.t)
-            dt = tau - self.t
-            if dt.any():
-                self._move(dt)
-            self.t = tau
-            if self.any_early:
-                early = self.early_flat.take(flat)
-                if (early >= 0).any():
-                    self._sample(early, early >= 0)
-                    taken = (early == k + 1) if taken is None else taken | (early == k + 1)
-            self._act(self.act_flat.take(flat), wheels)
-        self._move(until - self.t)
-        self.t = np.full(self.n, until)
-        self._sample(k + 1, np.ones(self.n, dtype=bool) if taken is None else ~taken)
+        with np.errstate(divide="ignore", invalid="ignore"):  # the closed form where it is not used (dth = 0)
+            for slot in range(int(self.slot0[k]), int(self.slot0[k + 1])):
+                if self.moves[slot]:
+                    self._move(self._cells(self.dt[slot]))
+                if self.earlies[slot]:
+                    early = self._cells(self.early[slot])
+                    self._sample_early(early)
+                    hit = early == k + 1
+                    taken = hit if taken is None else taken | hit
+                if self.applies[slot] or self.stops[slot]:
+                    self._act(self._cells(self.act[slot]), wheels, self.stops[slot])
+        self._sample(k + 1, taken)
 
 
-__all__ = ["BatchPlant", "CellSchedule", "NO_ACTION", "STOP", "QueueDraws", "deliveries", "draw_queues", "gauss_pairs", "plant_schedule", "python_random_stream", "unsupported"]
+__all__ = ["BatchPlant", "Deliveries", "NO_ACTION", "QueueDraws", "STOP", "Schedule", "deliveries", "draw_queues", "gauss_pairs", "odometry_noise", "plant_schedule", "python_random_stream", "unsupported"]

@@ -27,6 +27,10 @@ import numpy as np
 
 from snpid.protocol.robot import MecanumKinematics
 
+#: Rows of a recorded odometry sample in the batch engine: x, y, theta as reported, then sin and
+#: cos of that theta (the plant has them from its integration; the controller's J(theta) reuses them).
+SAMPLE_ROWS = 5
+
 #: The elementary functions of every vectorised path (numpy's by default).
 elementary = SimpleNamespace(exp=np.exp, expm1=np.expm1, sin=np.sin, cos=np.cos, log=np.log, pow=np.power)
 
@@ -58,17 +62,18 @@ def use_libm() -> Iterator[None]:
             setattr(elementary, name, fn)
 
 
-def wheels_from_world(kin: MecanumKinematics, theta: np.ndarray, xdot: np.ndarray, ydot: np.ndarray, thetadot: np.ndarray, sincos: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+def wheels_from_world(kin: MecanumKinematics, theta: np.ndarray, xdot: np.ndarray, ydot: np.ndarray, thetadot: np.ndarray, sincos: tuple[np.ndarray, np.ndarray] | None = None, out: np.ndarray | None = None) -> np.ndarray:
     """``MecanumKinematics.wheels_from_world`` for arrays: (4, N) wheel speeds, rad/s (eq. 23).
 
     The matrix itself is the scalar ``wheels_from_twist`` (plain arithmetic, so it takes arrays):
-    one home for J(theta). ``sincos`` = ``(sin theta, cos theta)`` if already known.
+    one home for J(theta). ``sincos`` = ``(sin theta, cos theta)`` if already known; ``out`` a
+    (4, N) array to write to.
     """
     if sincos is None:
         s, c = elementary.sin(theta), elementary.cos(theta)
     else:
         s, c = sincos
-    return np.stack(kin.wheels_from_twist(c * xdot + s * ydot, -s * xdot + c * ydot, thetadot))
+    return np.stack(kin.wheels_from_twist(c * xdot + s * ydot, -s * xdot + c * ydot, thetadot), out=out)
 
 
 def twist_from_wheels(kin: MecanumKinematics, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -130,4 +135,4 @@ def wrap_angle(angle: np.ndarray) -> np.ndarray:
     return np.remainder(angle + math.pi, 2.0 * math.pi) - math.pi
 
 
-__all__ = ["LIBM", "elementary", "integrate_twist", "take_cells", "twist_from_wheels", "use_libm", "wheels_from_world", "wrap_angle"]
+__all__ = ["LIBM", "SAMPLE_ROWS", "elementary", "integrate_twist", "take_cells", "twist_from_wheels", "use_libm", "wheels_from_world", "wrap_angle"]

@@ -11,8 +11,9 @@ through J(theta).
 In lockstep, which odometry a tick has and what its sequence numbers,
 timestamps and acknowledgements say is fixed by the plant's schedule (see
 ``snpid.plant_sim.batch``), never by the control law. :func:`loop_schedule`
-derives from it, per cell, everything the loop decides without looking at a
-pose: the sample each tick uses, the stale ticks, the measured latencies and the
+derives from it, for every network at once (rows of 2-D arrays; cells that share
+a network share a row), everything the loop decides without looking at a pose:
+the sample each tick uses, the stale ticks, the measured latencies and the
 predictor's assumed delay (the running median of the last 50). :class:`BatchLoop`
 then does the numeric half for N cells per tick, and :meth:`BatchLoop.results`
 gives each cell the ``metrics`` and ``timing`` blocks of ``loop_results`` with
@@ -29,8 +30,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from snpid.protocol.arrays import elementary as el
-from snpid.protocol.arrays import integrate_twist, take_cells, twist_from_wheels, wheels_from_world, wrap_angle
+from snpid.protocol.arrays import SAMPLE_ROWS, integrate_twist, take_cells, twist_from_wheels, wheels_from_world, wrap_angle
 from snpid.protocol.robot import MecanumKinematics
 from snpid.service.batch.controllers import BatchController
 from snpid.service.metrics import AXIS_NAMES, distribution
@@ -40,23 +40,46 @@ HISTORY = 256  # commands the scalar loop keeps for the predictor (its deque's m
 MEDIAN_OF = 50  # measured latencies the predictor's running median uses
 
 
+def _compact(values: np.ndarray, mask: np.ndarray, fill: float | int) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's ``values`` where ``mask``, in order, left-aligned and padded with ``fill``; and their counts."""
+    counts = mask.sum(axis=1)
+    out = np.full((mask.shape[0], max(int(counts.max(initial=0)), 1)), fill, dtype=values.dtype)
+    r, c = np.nonzero(mask)
+    out[r, (np.cumsum(mask, axis=1) - 1)[r, c]] = values[r, c]
+    return out, counts
+
+
+def _shift_right(a: np.ndarray, fill: float | int) -> np.ndarray:
+    out = np.empty_like(a)
+    if a.shape[1]:
+        out[:, 0] = fill
+        out[:, 1:] = a[:, :-1]
+    return out
+
+
 @dataclass
 class LoopSchedule:
-    """What one cell's loop decides from the odometry's metadata alone (per tick k = 0..steps-1).
+    """What N networks' loops decide from the odometry's metadata alone: rows, per tick k = 0..steps-1.
 
-    ``current``: the sample the tick uses (-1: none yet); ``stale``: commands zero; ``ages``:
-    ``now - sampled`` of every tick with odometry; ``latencies``: the command latencies
-    measured, in order; ``accepted``: the samples the loop kept, in order (its metrics'
-    samples); ``assumed``: the predictor's assumed delay per tick (None without predictor).
+    ``current`` (N, steps): the sample the tick uses (-1: none yet); ``stale``: commands zero;
+    ``age``: ``now - sampled`` (NaN before the first odometry, from tick ``has_from`` on it is
+    there); ``latencies`` (N, L): the command latencies measured, in order, ``n_lat`` of them,
+    ``lat_tick`` the tick that measured each; ``accepted`` (N, A): the samples the loop kept, in
+    order (its metrics' samples), ``n_acc`` of them; ``received``, ``reordered`` (N,);
+    ``assumed`` (N, steps): the predictor's assumed delay per tick (None without predictor).
     """
 
     current: np.ndarray
     stale: np.ndarray
-    ages: np.ndarray
+    age: np.ndarray
+    has_from: np.ndarray
     latencies: np.ndarray
+    lat_tick: np.ndarray
+    n_lat: np.ndarray
     accepted: np.ndarray
-    received: int
-    reordered: int
+    n_acc: np.ndarray
+    received: np.ndarray
+    reordered: np.ndarray
     assumed: np.ndarray | None
 
 
@@ -88,43 +111,54 @@ def loop_schedule(
     applied: np.ndarray,
     steps: int,
     period: float,
-    stale_after: float,
+    stale_after: float | np.ndarray,
     predictor: bool = False,
-    predict_delay: float | None = None,
+    predict_delay: Sequence[float | None] | float | None = None,
 ) -> LoopSchedule:
-    """One cell's :class:`LoopSchedule` from its odometry entries in delivery order.
+    """N networks' :class:`LoopSchedule` from their odometry entries in delivery order (rows, as ``plant_schedule`` gives them).
 
-    ``odom_sample``/``odom_tick``: each delivered entry's sample index and the tick that receives
-    it; ``sampled``/``ack``/``applied``: per sample, when it was taken, the seq of the command it
-    acknowledges (-1 none) and when that command was applied (its ``cmd_sent`` is ``seq * period``).
+    ``odom_sample``/``odom_tick`` (N, W): each delivered entry's sample index and the tick that
+    receives it (>= ``steps``: never read; padding included); ``sampled``/``ack``/``applied``
+    (N, steps + 1): per sample, when it was taken, the seq of the command it acknowledges (-1 none)
+    and when that command was applied (its ``cmd_sent`` is ``seq * period``). ``stale_after`` and
+    ``predict_delay`` per row or one for all.
     """
-    read = odom_tick < steps  # the last step's odometry is never read
-    j, tick = odom_sample[read], odom_tick[read]
-    prior = np.concatenate(([-1], np.maximum.accumulate(j)[:-1])) if j.size else j
-    keep = j > prior
-    acc_j, acc_tick = j[keep], tick[keep]
-    a = ack[acc_j]
-    prior_ack = np.concatenate(([-1], np.maximum.accumulate(a)[:-1])) if a.size else a
-    new = a > prior_ack
-    latencies = applied[acc_j[new]] - a[new] * period
-    lat_tick = acc_tick[new]
-    current = np.full(steps, -1, dtype=np.int64)
-    if acc_j.size:
-        current[acc_tick] = acc_j  # the last accepted entry of a tick wins (samples increase)
-        current = np.maximum.accumulate(current)
+    odom_sample, odom_tick = np.atleast_2d(odom_sample), np.atleast_2d(odom_tick)
+    sampled, ack, applied = np.atleast_2d(sampled), np.atleast_2d(ack), np.atleast_2d(applied)
+    n = odom_sample.shape[0]
+    read = odom_tick < steps  # the last step's odometry is never read (a prefix of each row)
+    j = np.where(read, odom_sample, -1)
+    keep = read & (j > _shift_right(np.maximum.accumulate(j, axis=1), -1))  # newer than every earlier one
+    received = read.sum(axis=1)
+    jk = np.where(keep, j, 0)
+    a = np.where(keep, np.take_along_axis(ack, jk, axis=1), -1)
+    new = keep & (a > _shift_right(np.maximum.accumulate(a, axis=1), -1))  # a newly acknowledged command
+    with np.errstate(invalid="ignore"):
+        lat = np.take_along_axis(applied, jk, axis=1) - a * period
+    latencies, n_lat = _compact(lat, new, math.nan)
+    lat_tick, _ = _compact(odom_tick, new, steps)
+    accepted, n_acc = _compact(odom_sample, keep, -1)
+    current = np.full((n, steps), -1, dtype=np.int64)
+    r, c = np.nonzero(keep)
+    np.maximum.at(current, (r, odom_tick[r, c]), odom_sample[r, c])  # a tick's newest sample
+    current = np.maximum.accumulate(current, axis=1)
     has = current >= 0
     now = np.arange(steps) * period
-    age = np.where(has, now - sampled[np.maximum(current, 0)], math.nan)
-    stale = ~has | (age > stale_after)
+    age = np.where(has, now - np.take_along_axis(sampled, np.maximum(current, 0), axis=1), math.nan)
+    with np.errstate(invalid="ignore"):
+        stale = ~has | (age > np.broadcast_to(np.asarray(stale_after, dtype=float), (n,))[:, None])
     assumed = None
     if predictor:
-        if predict_delay is not None:
-            assumed = np.full(steps, float(predict_delay))
-        else:
-            med = _running_medians(latencies, MEDIAN_OF)
-            count = np.searchsorted(lat_tick, np.arange(steps), side="right")  # measured by each tick
-            assumed = np.where(count > 0, np.maximum(0.0, med[np.maximum(count - 1, 0)] if med.size else 0.0), 0.0)
-    return LoopSchedule(current, stale, age[has], latencies, acc_j, int(j.size), int((~keep).sum()), assumed)
+        delays = list(predict_delay) if isinstance(predict_delay, (list, tuple, np.ndarray)) else [predict_delay] * n
+        assumed = np.empty((n, steps))
+        for i in range(n):
+            if delays[i] is not None:
+                assumed[i] = float(delays[i])
+                continue
+            med = _running_medians(latencies[i, : n_lat[i]], MEDIAN_OF)
+            count = np.searchsorted(lat_tick[i, : n_lat[i]], np.arange(steps), side="right")  # measured by each tick
+            assumed[i] = np.where(count > 0, np.maximum(0.0, med[np.maximum(count - 1, 0)] if med.size else 0.0), 0.0)
+    return LoopSchedule(current, stale, age, steps - has.sum(axis=1), latencies, lat_tick, n_lat, accepted, n_acc, received, received - keep.sum(axis=1), assumed)
 
 
 class BatchLoop:
@@ -136,33 +170,36 @@ class BatchLoop:
         As the scalar loop's (the controller's J(theta)).
     controller : BatchController
         The N cells' controllers (``snpid.service.batch.controllers``).
-    schedules : sequence of LoopSchedule
-        One per cell (:func:`loop_schedule`).
-    sampled, acks : (N, steps + 1) arrays
+    schedule : LoopSchedule
+        Rows of networks (:func:`loop_schedule`); cell ``i`` runs row ``rows[i]``.
+    sampled, acks : (rows, steps + 1) arrays
         When each sample was taken and which command it acknowledges (for the predictor).
     record : bool
         Keep the per-tick errors and poses the controllers saw, (steps, 3, N).
     """
 
-    def __init__(self, trajectory: Trajectory, period: float, steps: int, kinematics: MecanumKinematics, controller: BatchController, schedules: Sequence[LoopSchedule], sampled: np.ndarray, acks: np.ndarray, *, predictor: bool = False, record: bool = False) -> None:
-        n = len(schedules)
+    def __init__(self, trajectory: Trajectory, period: float, steps: int, kinematics: MecanumKinematics, controller: BatchController, schedule: LoopSchedule, rows: np.ndarray, sampled: np.ndarray, acks: np.ndarray, *, predictor: bool = False, record: bool = False) -> None:
+        rows = np.asarray(rows, dtype=np.int64)
+        n = rows.size
         self.trajectory, self.period, self.steps, self.kinematics = trajectory, period, steps, kinematics
         self.controller = controller
-        self.schedules = list(schedules)
+        self.schedule = schedule
+        self.rows = rows
         self.n = n
-        self.rows = np.arange(n)
+        self.sampled = sampled
         # the reference at every tick (= every regular sampling instant): one Python call each, shared by all cells
         self.refs = np.array([trajectory(k * period - 0.0) for k in range(steps + 1)], dtype=float).reshape(steps + 1, 3)
-        self.current = np.stack([s.current for s in schedules], axis=1) if n else np.zeros((steps, 0), dtype=np.int64)
-        self.stale = np.stack([s.stale for s in schedules], axis=1) if n else np.zeros((steps, 0), dtype=bool)
-        self.any_stale = self.stale.any(axis=1)
-        self.sampled = sampled
+        self._ref_rows = [tuple(float(v) for v in r) for r in self.refs]
+        self.current = np.ascontiguousarray(schedule.current[rows].T)  # (steps, N)
+        self.stale = np.ascontiguousarray(schedule.stale[rows].T)
+        self.any_stale = self.stale.any(axis=1).tolist()
+        self._take5 = np.arange(SAMPLE_ROWS)[:, None] * n + np.arange(n)  # flat offsets of a sample's rows
         self.predictor = predictor
         if predictor:
-            self.assumed = np.stack([s.assumed for s in schedules], axis=1)
+            self.assumed = np.ascontiguousarray(schedule.assumed[rows].T)
             cur = np.maximum(self.current, 0)
-            self.cur_ack = np.take_along_axis(acks.T, cur, axis=0)
-            self.cur_sampled = np.take_along_axis(sampled.T, cur, axis=0)
+            self.cur_ack = np.take_along_axis(acks[rows].T, cur, axis=0)
+            self.cur_sampled = np.take_along_axis(sampled[rows].T, cur, axis=0)
         self.tick_u = np.zeros((steps, 3, n))
         self.tick_sat = np.zeros((steps, 3, n), dtype=bool)
         self.nonfinite = np.zeros(n, dtype=np.int64)
@@ -171,35 +208,43 @@ class BatchLoop:
             self.errors = np.zeros((steps, 3, n))
             self.poses = np.full((steps, 3, n), math.nan)
 
-    def tick(self, k: int, sample_pose: np.ndarray, sample_wheels: np.ndarray | None, wheels_sent: np.ndarray) -> np.ndarray:
-        """Tick ``k`` for every cell; return the (4, N) wheel commands sent (``ControlLoop.tick``)."""
+    def tick(self, k: int, samples: np.ndarray, sample_wheels: np.ndarray | None, wheels_sent: np.ndarray) -> np.ndarray:
+        """Tick ``k`` for every cell: the (4, N) wheel commands, written to ``wheels_sent[k]`` (``ControlLoop.tick``).
+
+        ``samples`` (steps + 1, 5, N): what the plant recorded (x, y, theta, sin theta, cos theta).
+        """
         j = self.current[k]
-        active = ~self.stale[k]
-        pose = take_cells(sample_pose, np.maximum(j, 0))  # (3, N): the sample each cell uses
+        stale = self.any_stale[k]
+        active = ~self.stale[k] if stale else None
+        n = self.n
+        s = samples.reshape(-1).take(np.maximum(j, 0) * (SAMPLE_ROWS * n) + self._take5)  # (5, N): each cell's sample
+        pose = s[:3]
+        sincos = (s[3], s[4])
         if self.predictor:
-            pose = self._predict(k, pose, sample_wheels, wheels_sent, active)
-        ref = self.refs[k]
-        e = np.empty((3, self.n))
-        np.subtract(ref[0], pose[0], out=e[0])
-        np.subtract(ref[1], pose[1], out=e[1])
-        e[2] = wrap_angle(ref[2] - pose[2])
+            pose = self._predict(k, pose, sample_wheels, wheels_sent, ~self.stale[k])
+            sincos = None
+        rx, ry, rt = self._ref_rows[k]
+        e = np.empty((3, n))
+        np.subtract(rx, pose[0], out=e[0])
+        np.subtract(ry, pose[1], out=e[1])
+        e[2] = wrap_angle(rt - pose[2])
         ctrl = self.controller
-        if self.any_stale[k]:
+        if stale:
             e = np.where(active, e, 0.0)
             u = ctrl.update_where(e, active)
         else:
             u = ctrl.update(e)
-        wheels = wheels_from_world(self.kinematics, pose[2], u[0], u[1], u[2])
+        wheels = wheels_from_world(self.kinematics, pose[2], u[0], u[1], u[2], sincos, out=wheels_sent[k])
         if not np.isfinite(wheels.sum()):  # never sent (ControlLoop): zero, counted
             bad = ~np.isfinite(wheels).all(axis=0)
-            self.nonfinite += bad & active
-            wheels = np.where(bad, 0.0, wheels)
-        if self.any_stale[k]:
-            wheels = np.where(active, wheels, 0.0)
+            self.nonfinite += bad & (True if active is None else active)
+            np.copyto(wheels, 0.0, where=bad)
+        if stale:
+            np.copyto(wheels, 0.0, where=~active)
         self.tick_u[k] = u
         self.tick_sat[k] = ctrl.saturated
         if self.record:
-            self.errors[k] = np.where(active, e, 0.0)
+            self.errors[k] = e if active is None else np.where(active, e, 0.0)
             self.poses[k] = np.where(j >= 0, pose, math.nan)
         return wheels
 
@@ -236,42 +281,69 @@ class BatchLoop:
         return np.stack((x, y, th))
 
     # ------------------------------------------------------------------ results
-    def results(self, sample_pose: np.ndarray) -> list[dict[str, Any]]:
-        """Every cell's ``metrics``, ``timing`` and controller ``counters``, as ``loop_results`` builds them.
+    def results(self, samples: np.ndarray) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+        """Every cell's ``metrics`` and its ``nonfinite_commands``; every row's ``timing`` and counters.
 
         The same reductions as ``tracking_metrics`` and ``distribution``, over the rows of cells with
         equally many samples (numpy's pairwise sums along a contiguous row are those of the 1-D
-        array: the same bits, ``tests/test_batch.py``).
+        array: the same bits, ``tests/test_batch.py``). Returns ``(per_cell, per_row)``: per cell a
+        ``metrics`` dict; per row ``timing`` and ``counters`` dicts (lists indexed by row).
         """
+        sch = self.schedule
         n = self.n
+        period = self.period
         out: list[dict[str, Any]] = [{} for _ in range(n)]
-        effort = np.sum(np.abs(np.ascontiguousarray(self.tick_u.transpose(2, 1, 0))), axis=2) * self.period  # (N, 3)
-        sat_time = np.mean(np.ascontiguousarray(self.tick_sat.transpose(2, 1, 0)), axis=2)
-        counts = np.array([s.accepted.size for s in self.schedules])
-        for size in np.unique(counts):
-            cells = np.flatnonzero(counts == size)
-            acc = np.stack([self.schedules[i].accepted for i in cells])  # (G, size)
-            t = self.sampled[cells[:, None], acc] - 0.0
-            poses = sample_pose[acc, :, cells[:, None]]  # (G, size, 3)
-            refs = self.refs[acc]
-            for g, q in zip(*np.nonzero(t != acc * self.period)):  # samples the 1 ns snap took early
-                refs[g, q] = self.trajectory(t[g, q])
+        effort = (np.sum(np.abs(np.ascontiguousarray(self.tick_u.transpose(2, 1, 0))), axis=2) * period).tolist()  # (N, 3)
+        sat_time = np.mean(np.ascontiguousarray(self.tick_sat.transpose(2, 1, 0)), axis=2).tolist()
+        refs_row = self._sample_refs()
+        n_acc = sch.n_acc[self.rows]
+        for size in np.unique(n_acc).tolist():
+            cells = np.flatnonzero(n_acc == size)
+            rows = self.rows[cells]
+            acc = sch.accepted[rows, :size]  # (G, size)
+            poses = samples[acc, :3, cells[:, None]] if size else np.zeros((cells.size, 0, 3))  # (G, size, 3)
+            refs = refs_row[rows, :size] if size else np.zeros((cells.size, 0, 3))
             errors = refs - poses
             if size:
                 errors[:, :, 2] = (errors[:, :, 2] + math.pi) % (2 * math.pi) - math.pi
-            per = _metrics_rows(errors, refs, poses, int(size))
-            for g, i in enumerate(cells):
-                m = {name: {axis: float(v[g, a]) for a, axis in enumerate(AXIS_NAMES)} for name, v in per.items()}
-                m["effort"] = {axis: float(effort[i, a]) for a, axis in enumerate(AXIS_NAMES)}
-                m["saturation_time"] = {axis: float(sat_time[i, a]) for a, axis in enumerate(AXIS_NAMES)}
-                m["samples"] = int(size)  # type: ignore[assignment]
-                out[i]["metrics"] = m
-        ages = _distributions([s.ages for s in self.schedules])
-        lats = _distributions([s.latencies for s in self.schedules])
-        for i, s in enumerate(self.schedules):
-            out[i]["timing"] = {"odom_age": ages[i], "command_latency": lats[i]}
-            out[i]["counters"] = {"ticks": self.steps, "stale_ticks": int(s.stale.sum()), "odom_received": s.received, "odom_reordered": s.reordered, "nonfinite_commands": int(self.nonfinite[i])}
-        return out
+            per = {name: _plain_rows(v) for name, v in _metrics_rows(errors, refs, poses, int(size)).items()}
+            for g, i in enumerate(cells.tolist()):
+                m = {name: dict(zip(AXIS_NAMES, v[g])) for name, v in per.items()}
+                m["effort"] = dict(zip(AXIS_NAMES, _plain_list(effort[i])))
+                m["saturation_time"] = dict(zip(AXIS_NAMES, _plain_list(sat_time[i])))
+                m["samples"] = size  # type: ignore[assignment]
+                out[i] = {"metrics": m, "nonfinite_commands": int(self.nonfinite[i])}
+        ages = _distributions_rows(sch.age, np.full(sch.has_from.shape, self.steps), sch.has_from)
+        lats = _distributions_rows(sch.latencies, sch.n_lat)
+        stale_ticks = sch.stale.sum(axis=1).tolist()
+        per_row = {
+            "timing": [{"odom_age": a, "command_latency": b} for a, b in zip(ages, lats)],
+            "counters": [{"ticks": self.steps, "stale_ticks": st, "odom_received": rc, "odom_reordered": ro} for st, rc, ro in zip(stale_ticks, sch.received.tolist(), sch.reordered.tolist())],
+        }
+        return out, per_row
+
+    def _sample_refs(self) -> np.ndarray:
+        """(rows, A, 3): the reference at each row's accepted samples (the tick's, or at the snapped time)."""
+        sch = self.schedule
+        acc = np.maximum(sch.accepted, 0)
+        refs = self.refs[acc]
+        t = np.take_along_axis(self.sampled, acc, axis=1) - 0.0
+        valid = np.arange(acc.shape[1])[None, :] < sch.n_acc[:, None]
+        for r, q in zip(*np.nonzero(valid & (t != acc * self.period))):  # samples the 1 ns snap took early
+            refs[r, q] = self.trajectory(t[r, q])
+        return refs
+
+
+def _plain_list(values: list[float]) -> list[float | None]:
+    """Non-finite floats as None (JSON-safe, as the scalar results)."""
+    return [v if math.isfinite(v) else None for v in values]
+
+
+def _plain_rows(a: np.ndarray) -> list[list[float | None]]:
+    rows = a.tolist()
+    if np.isfinite(a).all():
+        return rows
+    return [_plain_list(r) for r in rows]
 
 
 def _metrics_rows(errors: np.ndarray, refs: np.ndarray, poses: np.ndarray, size: int) -> dict[str, np.ndarray]:
@@ -298,23 +370,36 @@ def _metrics_rows(errors: np.ndarray, refs: np.ndarray, poses: np.ndarray, size:
     return out
 
 
-def _distributions(samples: Sequence[np.ndarray]) -> list[dict[str, float]]:
-    """``snpid.service.metrics.distribution`` of each array, rows of equal length at once."""
-    out: list[dict[str, float]] = [{} for _ in samples]
-    sizes = np.array([a.size for a in samples])
-    for size in np.unique(sizes):
-        idx = np.flatnonzero(sizes == size)
-        if size == 0:
-            for i in idx:
-                out[i] = distribution([])
+def _distributions_rows(values: np.ndarray, stop: np.ndarray, start: np.ndarray | None = None) -> list[dict[str, float | None]]:
+    """``snpid.service.metrics.distribution`` of ``values[i, start[i]:stop[i]]`` for every row i (NaN as None),
+    rows of equal slices at once."""
+    start = np.zeros(stop.shape, dtype=np.int64) if start is None else start
+    out: list[dict[str, float | None]] = [{} for _ in range(stop.size)]
+    pairs = np.stack((start, stop), axis=1) if stop.size else np.zeros((0, 2), dtype=np.int64)
+    for lo, hi in np.unique(pairs, axis=0).tolist():
+        idx = np.flatnonzero((start == lo) & (stop == hi))
+        if hi <= lo:
+            empty = {k: (v if k == "n" else None) for k, v in distribution([]).items()}
+            for i in idx.tolist():
+                out[i] = dict(empty)
             continue
-        a = np.stack([samples[i] for i in idx])
-        mean = a.mean(axis=1)
-        p = np.percentile(a, [50, 90, 99], axis=1)
-        mx = a.max(axis=1)
-        for g, i in enumerate(idx):
-            out[i] = {"n": int(size), "mean": float(mean[g]), "p50": float(p[0, g]), "p90": float(p[1, g]), "p99": float(p[2, g]), "max": float(mx[g])}
+        a = np.ascontiguousarray(values[idx, lo:hi])
+        mean = a.mean(axis=1).tolist()
+        p = np.percentile(a, [50, 90, 99], axis=1).tolist()
+        mx = a.max(axis=1).tolist()
+        for g, i in enumerate(idx.tolist()):
+            out[i] = dict(zip(("n", "mean", "p50", "p90", "p99", "max"), [hi - lo] + _plain_list([mean[g], p[0][g], p[1][g], p[2][g], mx[g]])))
     return out
+
+
+def _distributions(samples: Sequence[np.ndarray]) -> list[dict[str, float]]:
+    """``snpid.service.metrics.distribution`` of each array (rows of equal length at once), as it returns them."""
+    sizes = np.array([a.size for a in samples], dtype=np.int64)
+    values = np.full((len(samples), max(int(sizes.max(initial=0)), 1)), math.nan)
+    for i, a in enumerate(samples):
+        values[i, : a.size] = a
+    out = _distributions_rows(values, sizes)
+    return [{k: (math.nan if v is None else v) for k, v in d.items()} for d in out]
 
 
 __all__ = ["BatchLoop", "LoopSchedule", "loop_schedule"]
