@@ -489,6 +489,93 @@ def odometry_noise(seeds: Sequence[int], xy: Sequence[float], theta: Sequence[fl
 
 
 # ----------------------------------------------------------------------------- the bases
+class _Work:
+    """Scratch arrays of one size for the odometry update (creating a small numpy array costs about as
+    much as the operation that fills it, so the dense path writes into these)."""
+
+    FLOATS = ("th1", "s1", "c1", "ds", "dc", "t1", "t2", "x1", "y1", "tm", "sm", "cm", "f", "xm", "ym")
+    BOOLS = ("turned", "small", "mid", "still")
+
+    def __init__(self, n: int) -> None:
+        for name in self.FLOATS:
+            setattr(self, name, np.empty(n))
+        for name in self.BOOLS:
+            setattr(self, name, np.empty(n, dtype=bool))
+
+
+def _new_bits(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Where two float arrays differ bit for bit (elsewhere any function of them gives the same)."""
+    return np.not_equal(a.view(np.int64), b.view(np.int64), out=out)
+
+
+def _trig(theta: np.ndarray, s: np.ndarray, c: np.ndarray, new: np.ndarray, k: int, s_out: np.ndarray, c_out: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """sin, cos of ``theta`` where ``new`` (``k`` cells); elsewhere ``s``, ``c`` (already those of the same number)."""
+    n = theta.size
+    if k * 2 > n:  # most: all of them (cheaper than the gather)
+        return el.sin(theta, out=s_out), el.cos(theta, out=c_out)
+    if not k:
+        return s, c
+    idx = np.flatnonzero(new)
+    a = theta[idx]
+    np.copyto(s_out, s)
+    np.copyto(c_out, c)
+    s_out[idx] = el.sin(a)
+    c_out[idx] = el.cos(a)
+    return s_out, c_out
+
+
+def _odometry(st: np.ndarray, dx: np.ndarray, dy: np.ndarray, dth: np.ndarray, w: _Work, still: np.ndarray | None = None) -> None:
+    """``integrate_twist(x, y, theta, dx, dy, dth, 1.0)`` on a (5, N) odometry state (x, y, theta, sin, cos), in place.
+
+    The same float operations as ``snpid.protocol.robot.integrate_twist`` with ``dt = 1.0`` (its
+    products by 1.0 are exact and left out), both branches computed and selected per cell, into the
+    scratch arrays ``w``. Trigonometry only of new numbers: where the heading (or the midpoint's
+    angle) is the old heading bit for bit, its sin, cos are the ones kept in the state. Cells in
+    ``still`` (no time passes for them: zero increments) keep their state, as the scalar base does
+    not move them at all.
+    """
+    x, y, th, s0, c0 = st[0], st[1], st[2], st[3], st[4]
+    n = th.size
+    th1 = np.add(th, dth, out=w.th1)
+    turned = _new_bits(th1, th, w.turned)
+    s1, c1 = _trig(th1, s0, c0, turned, int(np.count_nonzero(turned)), w.s1, w.c1)
+    small = np.less(np.abs(dth, out=w.t1), 1e-6, out=w.small)
+    ns = int(np.count_nonzero(small))
+    t1, t2 = w.t1, w.t2
+    x1, y1 = w.x1, w.y1
+    if ns < n:  # x + (dx (s1 - s0) + dy (c1 - c0)) / dth,  y + (dx (c0 - c1) + dy (s1 - s0)) / dth
+        ds = np.subtract(s1, s0, out=w.ds)
+        dc = np.subtract(c1, c0, out=w.dc)
+        np.add(np.multiply(dx, ds, out=t1), np.multiply(dy, dc, out=t2), out=t1)
+        np.add(x, np.divide(t1, dth, out=t1), out=x1)
+        # dx (c0 - c1) is -(dx dc) exactly (rounding is symmetric), and (-p) + q is q - p
+        np.subtract(np.multiply(dy, ds, out=t1), np.multiply(dx, dc, out=t2), out=t1)
+        np.add(y, np.divide(t1, dth, out=t1), out=y1)
+    if ns and still is not None and ns == int(np.count_nonzero(still)):  # the small ones only stand still
+        np.copyto(x1, x, where=small)
+        np.copyto(y1, y, where=small)
+        ns = 0
+    if ns:  # the midpoint rule: x + f (cos(tm) dx - sin(tm) dy),  y + f (sin(tm) dx + cos(tm) dy)
+        tm = np.add(th, np.multiply(dth, 0.5, out=w.tm), out=w.tm)
+        mid = np.logical_and(_new_bits(tm, th, w.mid), small, out=w.mid)
+        sm, cm = _trig(tm, s0, c0, mid, int(np.count_nonzero(mid)), w.sm, w.cm)
+        f = np.subtract(1.0, np.divide(np.multiply(dth, dth, out=w.f), 24.0, out=w.f), out=w.f)
+        xm = np.subtract(np.multiply(cm, dx, out=w.xm), np.multiply(sm, dy, out=t2), out=w.xm)
+        np.add(x, np.multiply(f, xm, out=xm), out=xm)
+        ym = np.add(np.multiply(sm, dx, out=w.ym), np.multiply(cm, dy, out=t2), out=w.ym)
+        np.add(y, np.multiply(f, ym, out=ym), out=ym)
+        if ns == n:
+            x1, y1 = xm, ym
+        else:  # (np.where beats a masked copy when the mask is mixed)
+            x1, y1 = np.where(small, xm, x1), np.where(small, ym, y1)
+    st[0], st[1], st[2], st[3], st[4] = x1, y1, th1, s1, c1
+
+
+def _clamp(w: np.ndarray, limit: float) -> np.ndarray:
+    """``KinematicBase.set_wheel_setpoints``'s clamp to +-limit (the commands are finite)."""
+    return w if limit == math.inf else np.clip(w, -limit, limit)
+
+
 class BatchPlant:
     """N ideal kinematic bases stepped through their schedules, one control period per :meth:`advance`.
 
@@ -535,6 +622,7 @@ class BatchPlant:
         self._angles = np.zeros((4, n))
         self._dphi = np.zeros((4, n))
         self._d = np.zeros((4, n))
+        self._work = _Work(n)
         self.setpoint = np.zeros((4, n))
         self._wheel_index = np.arange(4)[:, None] * n + np.arange(n)  # flat offsets of a (4, N) command
         self.samples = np.empty((steps + 1, SAMPLE_ROWS, n))
@@ -625,87 +713,48 @@ class BatchPlant:
             self.sample_wheels[j, :, cells] = self.setpoint[:, cells].T
 
     def _move(self, dt: np.ndarray) -> None:
-        """Hold the setpoints for ``dt`` (per cell, 0 = unchanged): ``KinematicBase._move`` without lag."""
+        """Hold the setpoints for ``dt`` (per cell, 0 = unchanged): ``KinematicBase._move`` without lag.
+
+        When few cells move (a slot only some cells have an instant in), only those are integrated.
+        """
         kin = self.kinematics
-        dphi = np.multiply(self.setpoint, dt, out=self._dphi)
         if self.true is not None:
             with np.errstate(divide="ignore", invalid="ignore"):
-                vx, vy, om = twist_from_wheels(kin, dphi / dt)
+                vx, vy, om = twist_from_wheels(kin, self.setpoint * dt / dt)
             p = self.true
             x1, y1, t1, _ = integrate_twist(p[0], p[1], p[2], vx, vy, om, dt)
             self.true = np.where(dt > 0.0, np.stack((x1, y1, t1)), p)
+        moving = np.flatnonzero(dt)
+        if moving.size * 4 < self.n:
+            if moving.size:
+                last = self.angles[:, moving]
+                angles = last + self.setpoint[:, moving] * dt[moving]
+                st = self.state[:, moving]
+                dx, dy, dth = twist_from_wheels(kin, angles - last)  # the encoder increment, as the scalar odometry computes it
+                _odometry(st, dx, dy, dth, _Work(moving.size))
+                self.angles[:, moving] = angles
+                self.state[:, moving] = st
+            return
         last = self.angles
-        angles = np.add(last, dphi, out=self._angles)
-        d = np.subtract(angles, last, out=self._d)  # the encoder increment, as the scalar odometry computes it
+        angles = np.add(last, np.multiply(self.setpoint, dt, out=self._dphi), out=self._angles)
+        d = np.subtract(angles, last, out=self._d)
         self.angles, self._angles = angles, last
         dx, dy, dth = twist_from_wheels(kin, d)
-        self._odometry(dx, dy, dth)
-
-    def _odometry(self, dx: np.ndarray, dy: np.ndarray, dth: np.ndarray) -> None:
-        """``integrate_twist(x, y, theta, dx, dy, dth, 1.0)`` on the odometry pose, in place, with its sin, cos.
-
-        The same operations as ``snpid.protocol.robot.integrate_twist`` with ``dt = 1.0`` (its
-        products by 1.0 are exact and left out). Trigonometry only where the argument is new: where
-        ``dth`` is 0 the heading and its sin, cos stay (and the midpoint's angle is the heading).
-        """
-        st = self.state
-        x, y, th, s0, c0 = st[0], st[1], st[2], st[3], st[4]
-        n = self.n
-        th1 = th + dth
-        turn = (dth != 0.0) | (th == 0.0)  # (0.0 + -0.0 changes the zero's sign: recompute there)
-        k = int(np.count_nonzero(turn))
-        if k == n:
-            s1, c1 = el.sin(th1), el.cos(th1)
-        elif k:
-            idx = np.flatnonzero(turn)
-            a = th1.take(idx)
-            s1, c1 = s0.copy(), c0.copy()
-            s1.put(idx, el.sin(a))
-            c1.put(idx, el.cos(a))
-        else:
-            s1, c1 = s0, c0
-        small = np.abs(dth) < 1e-6
-        ns = int(np.count_nonzero(small))
-        if ns < n:
-            ds = s1 - s0
-            x1 = x + (dx * ds + dy * (c1 - c0)) / dth
-            y1 = y + (dx * (c0 - c1) + dy * ds) / dth
-        if ns:
-            mid = small & turn
-            km = int(np.count_nonzero(mid))
-            if km:
-                tm = th + 0.5 * dth
-                if km == n:
-                    cm, sm = el.cos(tm), el.sin(tm)
-                else:
-                    idx = np.flatnonzero(mid)
-                    a = tm.take(idx)
-                    cm, sm = c0.copy(), s0.copy()
-                    cm.put(idx, el.cos(a))
-                    sm.put(idx, el.sin(a))
-            else:
-                cm, sm = c0, s0
-            f = 1.0 - dth * dth / 24.0
-            xm = x + f * (cm * dx - sm * dy)
-            ym = y + f * (sm * dx + cm * dy)
-            if ns == n:
-                x1, y1 = xm, ym
-            else:
-                np.copyto(x1, xm, where=small)
-                np.copyto(y1, ym, where=small)
-        st[0], st[1], st[2] = x1, y1, th1
-        if k:
-            st[3], st[4] = s1, c1
+        _odometry(self.state, dx, dy, dth, self._work, None if moving.size == self.n else np.equal(dt, 0.0, out=self._work.still))
 
     def _act(self, action: np.ndarray, wheels: np.ndarray, stops: bool) -> None:
         """Apply the instants' actions: a command's wheels (clamped), STOP, or nothing."""
-        apply = action >= 0
-        flat = wheels.reshape(-1)
-        w = flat.take(np.maximum(action, 0) * (4 * self.n) + self._wheel_index)  # (4, N): each cell's own command
-        lim = self.limit
-        if lim < math.inf:
-            w = np.where(w > lim, lim, np.where(w < -lim, -lim, w))
-        np.copyto(self.setpoint, w, where=apply)
+        apply = np.flatnonzero(action >= 0)
+        if apply.size * 4 < self.n:
+            if apply.size:
+                w = wheels[action[apply], :, apply].T  # (4, m): each cell's own command
+                self.setpoint[:, apply] = _clamp(w, self.limit)
+        else:
+            w = _clamp(wheels.reshape(-1).take(np.maximum(action, 0) * (4 * self.n) + self._wheel_index), self.limit)
+            if apply.size == self.n:
+                self.setpoint[...] = w
+            else:
+                self.setpoint = np.where(action >= 0, w, self.setpoint)
         if stops:
             np.copyto(self.setpoint, 0.0, where=action == STOP)
 

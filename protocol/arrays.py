@@ -14,6 +14,7 @@ time (``elementary.exp`` ...). numpy's SIMD kernels for exp, expm1, sin, cos,
 log and pow may differ from libm's (what the scalar path calls through
 ``math``) by one unit in the last place for a few percent of arguments; a test
 swaps in libm (:func:`use_libm`) to prove that everything else is bit-identical.
+Each takes an optional ``out`` array, as numpy's ufuncs do.
 """
 
 from __future__ import annotations
@@ -39,12 +40,28 @@ _NUMPY = dict(vars(elementary))
 
 def _libm1(fn):
     vec = np.vectorize(fn, otypes=[float])
-    return lambda x: vec(np.asarray(x, dtype=float))
+
+    def call(x, out=None):
+        r = vec(np.asarray(x, dtype=float))
+        if out is None:
+            return r
+        out[...] = r
+        return out
+
+    return call
 
 
 def _libm2(fn):
     vec = np.vectorize(fn, otypes=[float])
-    return lambda x, y: vec(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+
+    def call(x, y, out=None):
+        r = vec(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        if out is None:
+            return r
+        out[...] = r
+        return out
+
+    return call
 
 
 LIBM = {"exp": _libm1(math.exp), "expm1": _libm1(math.expm1), "sin": _libm1(math.sin), "cos": _libm1(math.cos), "log": _libm1(math.log), "pow": _libm2(math.pow)}

@@ -96,12 +96,27 @@ class BatchController:
 
 
 def _clip_error(e: np.ndarray, e_max: float, who: str) -> np.ndarray:
-    """The scalar guards ``check_finite`` and ``clip(e, +-e_max)``, with a two-op fast path."""
-    if not (np.abs(e).max() <= e_max):
+    """The scalar guards ``check_finite`` and ``clip(e, +-e_max)``, with a two-reduction fast path."""
+    if not (e.max() <= e_max and e.min() >= -e_max):  # (NaN fails both)
         if not np.isfinite(e).all():
             raise NonFiniteInput(f"{who}: non-finite error input in the batch")
-        e = np.minimum(np.maximum(e, -e_max), e_max)
+        e = np.clip(e, -e_max, e_max)
     return e
+
+
+def _within(bound: float, *arrays: np.ndarray) -> bool:
+    """Every element of every array in [-bound, bound] (False if any is NaN): reductions, no temporaries."""
+    return max(a.max() for a in arrays) <= bound and min(a.min() for a in arrays) >= -bound
+
+
+def _select(mask: np.ndarray, a: Any, b: Any) -> Any:
+    """``np.where(mask, a, b)``, skipping the select when the mask is all one way (the common case)."""
+    k = int(np.count_nonzero(mask))
+    if k == mask.size:
+        return a
+    if k == 0:
+        return b
+    return np.where(mask, a, b)
 
 
 # ----------------------------------------------------------------------------- EKF-SNPID
@@ -137,6 +152,7 @@ class BatchEkfSnpid(BatchController):
         self.q1, self.q2, self.q3 = (_rows(cells, lambda c, i=i: c.q[i]) for i in range(3))
         self.p0 = tuple(_rows(cells, lambda c, i=i: c.p0[i]) for i in range(3))
         self.limit = _rows(cells, lambda c: _INF if c.limit is None else c.limit)
+        self.neg_limit = -self.limit
         self.has_limit = bool(np.isfinite(self.limit).any())
         self.a_eff = _rows(cells, lambda c: c.a_eff)
         self.p_max = _rows(cells, lambda c: _INF if c.p_max is None else c.p_max)
@@ -177,22 +193,30 @@ class BatchEkfSnpid(BatchController):
         alpha = self.alpha
         w1, w2, w3 = self.w1, self.w2, self.w3
         v = w1 * e + w2 * xi + w3 * de
-        # tanh and sech^2 from one exp, both branches of tanh_sech2 then selected
+        # tanh and sech^2 from one exp (tanh_sech2): the expm1 branch where |v| < 0.5, else exp
         a = np.abs(v)
         small = a < 0.5
         m2a = -2.0 * a
-        m = el.expm1(m2a)
-        ex_b = el.exp(m2a)
-        ex = np.where(small, 1.0 + m, ex_b)
-        d = np.where(small, 2.0 + m, 1.0 + ex_b)
-        t = np.where(small, -m, 1.0 - ex_b) / d
-        t = np.where(v < 0.0, -t, t)
-        u = alpha * t
-        if self.has_limit:
-            lim = self.limit
-            ua = np.where(u > lim, lim, np.where(u < -lim, -lim, u))
+        ns = int(np.count_nonzero(small))
+        if ns == small.size:
+            m = el.expm1(m2a)
+            ex = 1.0 + m
+            d = 2.0 + m
+            t = -m / d
+        elif ns == 0:
+            ex = el.exp(m2a)
+            d = 1.0 + ex
+            t = (1.0 - ex) / d
         else:
-            ua = u
+            m = el.expm1(m2a)
+            ex_b = el.exp(m2a)
+            ex = np.where(small, 1.0 + m, ex_b)
+            d = np.where(small, 2.0 + m, 1.0 + ex_b)
+            t = np.where(small, -m, 1.0 - ex_b) / d
+        # t >= 0: -t where v < 0 is t with v's sign, but where v is -0.0 (not < 0: t kept)
+        t = np.copysign(t, v) if not np.count_nonzero(v == 0.0) else np.where(v < 0.0, -t, t)
+        u = alpha * t
+        ua = np.clip(u, self.neg_limit, self.limit) if self.has_limit else u
 
         # ---- anti-windup, eq. (8)-(9) or the linear/hard back-calculation
         big_v = a > alpha  # v > alpha or v < -alpha
@@ -210,16 +234,15 @@ class BatchEkfSnpid(BatchController):
             lo = av < -a_eff
             es = np.where(hi, a_eff - av, np.where(lo, -a_eff - av, 0.0))
             active = hi | lo
-        s_new = xi + es if active is None else np.where(active, xi + es, xi)
+        s_new = xi + es if active is None else _select(active, xi + es, xi)
         if self.any_no_cross:
             cross = self.aw_no_cross & (s_new != 0.0) & ((s_new > 0.0) != (xi > 0.0))
             if active is not None:
                 cross &= active
             s_new = np.where(cross, 0.0, s_new)
-        if not (np.abs(s_new).max() <= _ekf.S_MAX):
-            over = np.abs(s_new) > _ekf.S_MAX
-            self.guards += over
-            s_new = np.where(over, np.where(s_new > 0.0, _ekf.S_MAX, -_ekf.S_MAX), s_new)
+        if not _within(_ekf.S_MAX, s_new):
+            self.guards += np.abs(s_new) > _ekf.S_MAX
+            s_new = np.clip(s_new, -_ekf.S_MAX, _ekf.S_MAX)  # (NaN stays, as the scalar's if/elif)
 
         # ---- EKF training, eq. (10)-(13), hand-unrolled 3x3
         g = self.alpha4 * ex / (d * d)
@@ -265,7 +288,7 @@ class BatchEkfSnpid(BatchController):
             nw2 = np.where(nn & (nw2 < 0.0), 0.0, nw2)
             nw3 = np.where(nn & (nw3 < 0.0), 0.0, nw3)
         wm = _ekf.W_MAX
-        if not (np.abs(nw1).max() <= wm and np.abs(nw2).max() <= wm and np.abs(nw3).max() <= wm):
+        if not _within(wm, nw1, nw2, nw3):
             bad = ~((np.abs(nw1) <= wm) & (np.abs(nw2) <= wm) & (np.abs(nw3) <= wm))
             self.guards += bad
             nw1 = np.where(np.isnan(nw1), w1, np.clip(nw1, -wm, wm))
@@ -319,6 +342,7 @@ class BatchPid(BatchController):
         self.ki = _rows(cells, lambda c: c.ki)
         self.kd = _rows(cells, lambda c: c.kd)
         self.limit = _rows(cells, lambda c: _INF if c.limit is None else c.limit)
+        self.neg_limit = -self.limit
         self.has_limit = bool(np.isfinite(self.limit).any())
         self._init_extra(cells)
         self.reset()
@@ -337,16 +361,12 @@ class BatchPid(BatchController):
     def _law(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         e = _clip_error(np.asarray(e, dtype=float), _pid.E_MAX, self.name)
         s = self.s + e
-        if not (np.abs(s).max() <= _pid.S_MAX):
-            s = np.minimum(np.maximum(s, -_pid.S_MAX), _pid.S_MAX)
+        if not _within(_pid.S_MAX, s):
+            s = np.clip(s, -_pid.S_MAX, _pid.S_MAX)
         u = self.kp * e + self.ki * s + self.kd * (e - self.e_prev)
-        if not (np.abs(u).max() <= _pid.U_MAX):  # the scalar _finite(): NaN -> 0, clip +-1e300
-            u = np.where(np.isnan(u), 0.0, np.minimum(np.maximum(u, -_pid.U_MAX), _pid.U_MAX))
-        if self.has_limit:
-            lim = self.limit
-            us = np.where(u > lim, lim, np.where(u < -lim, -lim, u))
-        else:
-            us = u
+        if not _within(_pid.U_MAX, u):  # the scalar _finite(): NaN -> 0, clip +-1e300
+            u = np.where(np.isnan(u), 0.0, np.clip(u, -_pid.U_MAX, _pid.U_MAX))
+        us = np.clip(u, self.neg_limit, self.limit) if self.has_limit else u
         self.s = s
         self.e_prev = e
         self.u_raw = u

@@ -291,28 +291,30 @@ class BatchLoop:
         """
         sch = self.schedule
         n = self.n
-        period = self.period
-        out: list[dict[str, Any]] = [{} for _ in range(n)]
-        effort = (np.sum(np.abs(np.ascontiguousarray(self.tick_u.transpose(2, 1, 0))), axis=2) * period).tolist()  # (N, 3)
-        sat_time = np.mean(np.ascontiguousarray(self.tick_sat.transpose(2, 1, 0)), axis=2).tolist()
-        refs_row = self._sample_refs()
+        # rows of contiguous time series, (axis, cell, time): numpy's pairwise sums along each row
+        effort = (np.sum(np.abs(transpose_series(self.tick_u)), axis=2) * self.period).T.tolist()  # (N, 3)
+        sat_time = (self.tick_sat.sum(axis=0) / self.steps).T.tolist()  # a mean of 0/1 values: the sum is exact
+        series = transpose_series(samples[:, :3])  # (3, N, steps + 1)
+        refs_row = self._sample_refs()  # (3, rows, A)
         n_acc = sch.n_acc[self.rows]
+        out: list[dict[str, Any]] = [{} for _ in range(n)]
         for size in np.unique(n_acc).tolist():
             cells = np.flatnonzero(n_acc == size)
             rows = self.rows[cells]
             acc = sch.accepted[rows, :size]  # (G, size)
-            poses = samples[acc, :3, cells[:, None]] if size else np.zeros((cells.size, 0, 3))  # (G, size, 3)
-            refs = refs_row[rows, :size] if size else np.zeros((cells.size, 0, 3))
+            poses = series[:, cells[:, None], acc]  # (3, G, size)
+            refs = refs_row[:, rows, :size]
             errors = refs - poses
             if size:
-                errors[:, :, 2] = (errors[:, :, 2] + math.pi) % (2 * math.pi) - math.pi
-            per = {name: _plain_rows(v) for name, v in _metrics_rows(errors, refs, poses, int(size)).items()}
+                errors[2] = (errors[2] + math.pi) % (2 * math.pi) - math.pi
+            per = {name: _plain_rows(v.T) for name, v in _metrics_rows(errors, refs, poses, int(size)).items()}
+            nonfinite = self.nonfinite[cells].tolist()
             for g, i in enumerate(cells.tolist()):
                 m = {name: dict(zip(AXIS_NAMES, v[g])) for name, v in per.items()}
                 m["effort"] = dict(zip(AXIS_NAMES, _plain_list(effort[i])))
-                m["saturation_time"] = dict(zip(AXIS_NAMES, _plain_list(sat_time[i])))
+                m["saturation_time"] = dict(zip(AXIS_NAMES, sat_time[i]))
                 m["samples"] = size  # type: ignore[assignment]
-                out[i] = {"metrics": m, "nonfinite_commands": int(self.nonfinite[i])}
+                out[i] = {"metrics": m, "nonfinite_commands": nonfinite[g]}
         ages = _distributions_rows(sch.age, np.full(sch.has_from.shape, self.steps), sch.has_from)
         lats = _distributions_rows(sch.latencies, sch.n_lat)
         stale_ticks = sch.stale.sum(axis=1).tolist()
@@ -323,7 +325,7 @@ class BatchLoop:
         return out, per_row
 
     def _sample_refs(self) -> np.ndarray:
-        """(rows, A, 3): the reference at each row's accepted samples (the tick's, or at the snapped time)."""
+        """(3, rows, A): the reference at each row's accepted samples (the tick's, or at the snapped time)."""
         sch = self.schedule
         acc = np.maximum(sch.accepted, 0)
         refs = self.refs[acc]
@@ -331,7 +333,16 @@ class BatchLoop:
         valid = np.arange(acc.shape[1])[None, :] < sch.n_acc[:, None]
         for r, q in zip(*np.nonzero(valid & (t != acc * self.period))):  # samples the 1 ns snap took early
             refs[r, q] = self.trajectory(t[r, q])
-        return refs
+        return np.ascontiguousarray(refs.transpose(2, 0, 1))
+
+
+def transpose_series(a: np.ndarray, block: int = 64) -> np.ndarray:
+    """(T, K, N) per-tick arrays as (K, N, T) series, copied block by block (a cache-friendly transpose)."""
+    t, k, n = a.shape
+    out = np.empty((k, n, t), dtype=a.dtype)
+    for lo in range(0, t, block):
+        out[:, :, lo:lo + block] = a[lo:lo + block].transpose(1, 2, 0)
+    return out
 
 
 def _plain_list(values: list[float]) -> list[float | None]:
@@ -347,26 +358,24 @@ def _plain_rows(a: np.ndarray) -> list[list[float | None]]:
 
 
 def _metrics_rows(errors: np.ndarray, refs: np.ndarray, poses: np.ndarray, size: int) -> dict[str, np.ndarray]:
-    """``tracking_metrics`` (without effort and saturation) for G cells of ``size`` samples: (G, 3) each."""
-    g = errors.shape[0]
+    """``tracking_metrics`` (without effort and saturation) of G cells of ``size`` samples, from (3, G, size)
+    series (axis, cell, sample; contiguous rows): (3, G) each."""
+    g = errors.shape[1]
     names = ("rms", "mad", "mad_about_mean", "max_abs", "final_abs", "overshoot")
     if size == 0:
-        return {name: np.full((g, 3), math.nan) for name in names}
-    out = {name: np.empty((g, 3)) for name in names}
+        return {name: np.full((3, g), math.nan) for name in names}
     tail = max(1, size // 4)
-    for a in range(3):
-        e = np.ascontiguousarray(errors[:, :, a])
-        ae = np.abs(e)
-        out["rms"][:, a] = np.sqrt(np.mean(e * e, axis=1))
-        out["mad"][:, a] = np.mean(ae, axis=1)
-        out["mad_about_mean"][:, a] = np.mean(np.abs(e - e.mean(axis=1, keepdims=True)), axis=1)
-        out["max_abs"][:, a] = np.max(ae, axis=1)
-        out["final_abs"][:, a] = np.mean(np.ascontiguousarray(ae[:, -tail:]), axis=1)
-        r = np.ascontiguousarray(refs[:, :, a])
-        y = np.ascontiguousarray(poses[:, :, a])
-        sgn = np.sign(r[:, 0] - y[:, 0])
-        top = np.max(sgn[:, None] * (y - r), axis=1)
-        out["overshoot"][:, a] = np.where(sgn == 0, 0.0, np.where(top > 0.0, top, 0.0))
+    ae = np.abs(errors)
+    out = {
+        "rms": np.sqrt(np.mean(errors * errors, axis=2)),
+        "mad": np.mean(ae, axis=2),
+        "mad_about_mean": np.mean(np.abs(errors - errors.mean(axis=2, keepdims=True)), axis=2),
+        "max_abs": np.max(ae, axis=2),
+        "final_abs": np.mean(ae[:, :, -tail:], axis=2),
+    }
+    sgn = np.sign(refs[:, :, 0] - poses[:, :, 0])
+    top = np.max(sgn[:, :, None] * (poses - refs), axis=2)
+    out["overshoot"] = np.where(sgn == 0, 0.0, np.where(top > 0.0, top, 0.0))
     return out
 
 
