@@ -90,7 +90,11 @@ def wheels_from_world(kin: MecanumKinematics, theta: np.ndarray, xdot: np.ndarra
         s, c = elementary.sin(theta), elementary.cos(theta)
     else:
         s, c = sincos
-    return np.stack(kin.wheels_from_twist(c * xdot + s * ydot, -s * xdot + c * ydot, thetadot), out=out)
+    w = kin.wheels_from_twist(c * xdot + s * ydot, -s * xdot + c * ydot, thetadot)
+    if out is None:
+        return np.stack(w)
+    out[0], out[1], out[2], out[3] = w
+    return out
 
 
 def twist_from_wheels(kin: MecanumKinematics, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -148,8 +152,18 @@ def take_cells(a: np.ndarray, index: np.ndarray) -> np.ndarray:
 
 
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """``snpid.protocol.robot.wrap_angle`` for arrays: to [-pi, pi), the same remainder as Python's ``%``."""
-    return np.remainder(angle + math.pi, 2.0 * math.pi) - math.pi
+    """``snpid.protocol.robot.wrap_angle`` for arrays: to [-pi, pi), the same remainder as Python's ``%``.
+
+    When every ``angle + pi`` is already in [0, 2 pi) (errors usually are), the remainder is that
+    number itself, exactly (fmod subtracts no multiple), so the slow remainder is skipped.
+    """
+    t = angle + math.pi
+    if t.min() >= 0.0 and t.max() < _TWO_PI:  # (NaN fails)
+        return t - math.pi
+    return np.remainder(t, _TWO_PI) - math.pi
+
+
+_TWO_PI = 2.0 * math.pi
 
 
 __all__ = ["LIBM", "SAMPLE_ROWS", "elementary", "integrate_twist", "take_cells", "twist_from_wheels", "use_libm", "wheels_from_world", "wrap_angle"]

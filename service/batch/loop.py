@@ -38,6 +38,7 @@ from snpid.service.scenarios import Trajectory
 
 HISTORY = 256  # commands the scalar loop keeps for the predictor (its deque's maxlen)
 MEDIAN_OF = 50  # measured latencies the predictor's running median uses
+METRIC_CHUNK = 16  # cells whose metrics are computed together (their series fit in the cache)
 
 
 def _compact(values: np.ndarray, mask: np.ndarray, fill: float | int) -> tuple[np.ndarray, np.ndarray]:
@@ -296,25 +297,34 @@ class BatchLoop:
         sat_time = (self.tick_sat.sum(axis=0) / self.steps).T.tolist()  # a mean of 0/1 values: the sum is exact
         series = transpose_series(samples[:, :3])  # (3, N, steps + 1)
         refs_row = self._sample_refs()  # (3, rows, A)
-        n_acc = sch.n_acc[self.rows]
+        # a row's accepted samples are mostly a run j0, j0 + 1, ...: a slice of the series, not a gather
+        na = sch.n_acc
+        acc = sch.accepted
+        j0 = acc[:, 0]
+        run = (na > 0) & (np.take_along_axis(acc, np.maximum(na - 1, 0)[:, None], axis=1)[:, 0] - j0 == na - 1)
+        key = np.stack((na, np.where(run, j0, -1)), axis=1)[self.rows]  # cells of equal keys: one computation
         out: list[dict[str, Any]] = [{} for _ in range(n)]
-        for size in np.unique(n_acc).tolist():
-            cells = np.flatnonzero(n_acc == size)
-            rows = self.rows[cells]
-            acc = sch.accepted[rows, :size]  # (G, size)
-            poses = series[:, cells[:, None], acc]  # (3, G, size)
-            refs = refs_row[:, rows, :size]
-            errors = refs - poses
-            if size:
-                errors[2] = (errors[2] + math.pi) % (2 * math.pi) - math.pi
-            per = {name: _plain_rows(v.T) for name, v in _metrics_rows(errors, refs, poses, int(size)).items()}
-            nonfinite = self.nonfinite[cells].tolist()
-            for g, i in enumerate(cells.tolist()):
-                m = {name: dict(zip(AXIS_NAMES, v[g])) for name, v in per.items()}
-                m["effort"] = dict(zip(AXIS_NAMES, _plain_list(effort[i])))
-                m["saturation_time"] = dict(zip(AXIS_NAMES, sat_time[i]))
-                m["samples"] = size  # type: ignore[assignment]
-                out[i] = {"metrics": m, "nonfinite_commands": nonfinite[g]}
+        nonfinite = self.nonfinite.tolist()
+        for size, start in np.unique(key, axis=0).tolist():
+            group = np.flatnonzero((key[:, 0] == size) & (key[:, 1] == start))
+            for lo in range(0, group.size, METRIC_CHUNK):  # a few cells at a time: the series stay in cache
+                cells = group[lo:lo + METRIC_CHUNK]
+                rows = self.rows[cells]
+                if start >= 0:
+                    poses = series[:, cells, start:start + size]  # (3, G, size)
+                else:
+                    poses = series[:, cells[:, None], acc[rows, :size]]
+                refs = refs_row[:, rows, :size]
+                errors = refs - poses
+                if size:
+                    errors[2] = wrap_angle(errors[2])
+                per = {name: _plain_rows(v.T) for name, v in _metrics_rows(errors, refs, poses, int(size)).items()}
+                for g, i in enumerate(cells.tolist()):
+                    m = {name: dict(zip(AXIS_NAMES, v[g])) for name, v in per.items()}
+                    m["effort"] = dict(zip(AXIS_NAMES, _plain_list(effort[i])))
+                    m["saturation_time"] = dict(zip(AXIS_NAMES, sat_time[i]))
+                    m["samples"] = size  # type: ignore[assignment]
+                    out[i] = {"metrics": m, "nonfinite_commands": nonfinite[i]}
         ages = _distributions_rows(sch.age, np.full(sch.has_from.shape, self.steps), sch.has_from)
         lats = _distributions_rows(sch.latencies, sch.n_lat)
         stale_ticks = sch.stale.sum(axis=1).tolist()
