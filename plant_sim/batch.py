@@ -511,11 +511,11 @@ def _new_bits(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> np.ndarray:
 def _trig(theta: np.ndarray, s: np.ndarray, c: np.ndarray, new: np.ndarray, k: int, s_out: np.ndarray, c_out: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """sin, cos of ``theta`` where ``new`` (``k`` cells); elsewhere ``s``, ``c`` (already those of the same number)."""
     n = theta.size
-    if k * 2 > n:  # most: all of them (cheaper than the gather)
+    if k * 2 > n or n <= 64:  # most, or few at all: all of them (cheaper than the gather)
         return el.sin(theta, out=s_out), el.cos(theta, out=c_out)
     if not k:
         return s, c
-    idx = np.flatnonzero(new)
+    idx = new.nonzero()[0]
     a = theta[idx]
     np.copyto(s_out, s)
     np.copyto(c_out, c)
@@ -700,7 +700,7 @@ class BatchPlant:
 
     def _sample_early(self, early: np.ndarray) -> None:
         """Record the samples the snap brings forward to this instant (``early`` >= 0: the sample index)."""
-        cells = np.flatnonzero(early >= 0)
+        cells = (early >= 0).nonzero()[0]
         j = early[cells]
         st = self.state[:, cells]
         if self.noise is not None:
@@ -724,7 +724,7 @@ class BatchPlant:
             p = self.true
             x1, y1, t1, _ = integrate_twist(p[0], p[1], p[2], vx, vy, om, dt)
             self.true = np.where(dt > 0.0, np.stack((x1, y1, t1)), p)
-        moving = np.flatnonzero(dt)
+        moving = dt.nonzero()[0]  # (np.flatnonzero costs 4x more)
         if moving.size * 4 < self.n:
             if moving.size:
                 last = self.angles[:, moving]
@@ -744,7 +744,7 @@ class BatchPlant:
 
     def _act(self, action: np.ndarray, wheels: np.ndarray, stops: bool) -> None:
         """Apply the instants' actions: a command's wheels (clamped), STOP, or nothing."""
-        apply = np.flatnonzero(action >= 0)
+        apply = (action >= 0).nonzero()[0]
         if apply.size * 4 < self.n:
             if apply.size:
                 w = wheels[action[apply], :, apply].T  # (4, m): each cell's own command
