@@ -42,23 +42,36 @@ Cells = Sequence[Sequence[AxisController]]  # N cells, each (x, y, theta) contro
 _INF = math.inf
 
 
-def _rows(cells: Cells, get: Any) -> np.ndarray:
-    """A (3, N) float array of ``get(controller)`` for every cell and axis."""
-    return np.array([[float(get(cell[a])) for cell in cells] for a in range(3)], dtype=float)
+class _Cells:
+    """The cells' scalar controllers, each distinct (x, y, theta) tuple read once (cells share them)."""
 
+    def __init__(self, cells: Cells, cls: type, name: str) -> None:
+        unique: dict[int, int] = {}
+        self.distinct: list[tuple[AxisController, AxisController, AxisController]] = []
+        index = []
+        for i, cell in enumerate(cells):
+            j = unique.get(id(cell))
+            if j is None:
+                if len(cell) != 3:
+                    raise ValueError(f"batch {name}: cell {i} has {len(cell)} axis controllers, need 3 (x, y, theta)")
+                for c in cell:
+                    if type(c) is not cls:
+                        raise TypeError(f"batch {name}: cell {i} holds a {type(c).__name__}, expected {cls.__name__}")
+                j = unique[id(cell)] = len(self.distinct)
+                self.distinct.append(tuple(cell))  # type: ignore[arg-type]
+            index.append(j)
+        if not index:
+            raise ValueError(f"batch {name}: no cells")
+        self.index = np.array(index, dtype=np.int64)
+        self.n = len(index)
 
-def _check_cells(cells: Cells, cls: type, name: str) -> list[tuple[AxisController, AxisController, AxisController]]:
-    out = []
-    for i, cell in enumerate(cells):
-        if len(cell) != 3:
-            raise ValueError(f"batch {name}: cell {i} has {len(cell)} axis controllers, need 3 (x, y, theta)")
-        for c in cell:
-            if type(c) is not cls:
-                raise TypeError(f"batch {name}: cell {i} holds a {type(c).__name__}, expected {cls.__name__}")
-        out.append(tuple(cell))
-    if not out:
-        raise ValueError(f"batch {name}: no cells")
-    return out  # type: ignore[return-value]
+    def rows(self, get: Any) -> np.ndarray:
+        """A (3, N) float array of ``get(controller)`` for every cell and axis."""
+        values = np.array([[float(get(cell[a])) for cell in self.distinct] for a in range(3)], dtype=float)
+        return values[:, self.index]
+
+    def all(self) -> list[AxisController]:
+        return [c for cell in self.distinct for c in cell]
 
 
 class BatchController:
@@ -139,29 +152,30 @@ class BatchEkfSnpid(BatchController):
     state_names = ("w1", "w2", "w3", "p11", "p12", "p13", "p22", "p23", "p33", "s", "e_prev", "guards")
 
     def __init__(self, cells: Cells) -> None:
-        cells = _check_cells(cells, EkfSnpid, self.name)
-        backcalcs = {c.backcalc for cell in cells for c in cell}
+        cells = _Cells(cells, EkfSnpid, self.name)
+        backcalcs = {c.backcalc for c in cells.all()}
         if len(backcalcs) != 1:
             raise ValueError(f"batch ekf-snpid: every cell must use the same backcalc, got {sorted(backcalcs)}")
         self.backcalc: str = backcalcs.pop()
-        self.n = len(cells)
-        self.alpha = _rows(cells, lambda c: c.alpha)
+        self.n = cells.n
+        _rows = cells.rows
+        self.alpha = _rows(lambda c: c.alpha)
         self.alpha4 = self.alpha * 4.0  # the scalar computes alpha * 4.0 first: same bits
-        self.r = _rows(cells, lambda c: c.r)
-        self.eta1, self.eta2, self.eta3 = (_rows(cells, lambda c, i=i: c.eta[i]) for i in range(3))
-        self.q1, self.q2, self.q3 = (_rows(cells, lambda c, i=i: c.q[i]) for i in range(3))
-        self.p0 = tuple(_rows(cells, lambda c, i=i: c.p0[i]) for i in range(3))
-        self.limit = _rows(cells, lambda c: _INF if c.limit is None else c.limit)
+        self.r = _rows(lambda c: c.r)
+        self.eta1, self.eta2, self.eta3 = (_rows(lambda c, i=i: c.eta[i]) for i in range(3))
+        self.q1, self.q2, self.q3 = (_rows(lambda c, i=i: c.q[i]) for i in range(3))
+        self.p0 = tuple(_rows(lambda c, i=i: c.p0[i]) for i in range(3))
+        self.limit = _rows(lambda c: _INF if c.limit is None else c.limit)
         self.neg_limit = -self.limit
         self.has_limit = bool(np.isfinite(self.limit).any())
-        self.a_eff = _rows(cells, lambda c: c.a_eff)
-        self.p_max = _rows(cells, lambda c: _INF if c.p_max is None else c.p_max)
+        self.a_eff = _rows(lambda c: c.a_eff)
+        self.p_max = _rows(lambda c: _INF if c.p_max is None else c.p_max)
         self.has_p_max = bool(np.isfinite(self.p_max).any())
-        self.aw_no_cross = _rows(cells, lambda c: c.aw_no_cross).astype(bool)
+        self.aw_no_cross = _rows(lambda c: c.aw_no_cross).astype(bool)
         self.any_no_cross = bool(self.aw_no_cross.any())
-        self.nonneg = _rows(cells, lambda c: c.nonneg_gains).astype(bool)
+        self.nonneg = _rows(lambda c: c.nonneg_gains).astype(bool)
         self.any_nonneg = bool(self.nonneg.any())
-        self.w_init = tuple(_rows(cells, lambda c, i=i: c.w_init[i]) for i in range(3))
+        self.w_init = tuple(_rows(lambda c, i=i: c.w_init[i]) for i in range(3))
         self.reset()
 
     def reset(self) -> None:
@@ -336,18 +350,19 @@ class BatchPid(BatchController):
     state_names = ("s", "e_prev", "u_raw")
 
     def __init__(self, cells: Cells) -> None:
-        cells = _check_cells(cells, self._cls, self.name)
-        self.n = len(cells)
-        self.kp = _rows(cells, lambda c: c.kp)
-        self.ki = _rows(cells, lambda c: c.ki)
-        self.kd = _rows(cells, lambda c: c.kd)
-        self.limit = _rows(cells, lambda c: _INF if c.limit is None else c.limit)
+        cells = _Cells(cells, self._cls, self.name)
+        self.n = cells.n
+        _rows = cells.rows
+        self.kp = _rows(lambda c: c.kp)
+        self.ki = _rows(lambda c: c.ki)
+        self.kd = _rows(lambda c: c.kd)
+        self.limit = _rows(lambda c: _INF if c.limit is None else c.limit)
         self.neg_limit = -self.limit
         self.has_limit = bool(np.isfinite(self.limit).any())
         self._init_extra(cells)
         self.reset()
 
-    def _init_extra(self, cells: Cells) -> None:
+    def _init_extra(self, cells: "_Cells") -> None:
         pass
 
     def reset(self) -> None:
@@ -385,8 +400,8 @@ class BatchPidAw(BatchPid):
     name = "pid-aw"
     _cls = PidAw
 
-    def _init_extra(self, cells: Cells) -> None:
-        self.kb = _rows(cells, lambda c: c.correction_gain)
+    def _init_extra(self, cells: "_Cells") -> None:
+        self.kb = cells.rows(lambda c: c.correction_gain)
         self.ki_safe = np.where(self.ki != 0.0, self.ki, 1.0)
 
     def update(self, e: np.ndarray) -> np.ndarray:
