@@ -355,9 +355,12 @@ def plant_schedule(
     """The lockstep schedule of N plants (``YoubotPlant(..., seed=seeds[i], t0=0)``) over ``steps`` ticks.
 
     Tick k sends command k at ``k * period``; the plant samples at ``j * period`` (its odometry
-    period equals the control period), j = 0..steps.
+    period equals the control period), j = 0..steps. Rows are computed ``SCHEDULE_CHUNK`` at a time
+    (each step is element-wise over a chunk's rows: the temporaries stay small) and joined.
     """
     n = len(seeds)
+    if n > SCHEDULE_CHUNK:
+        return _join([plant_schedule(cmd_models[i:i + SCHEDULE_CHUNK], odom_models[i:i + SCHEDULE_CHUNK], seeds[i:i + SCHEDULE_CHUNK], steps, period, watchdog) for i in range(0, n, SCHEDULE_CHUNK)], steps)
     derived = [derive_seeds(int(s), 3) for s in seeds]
     t_end = steps * period
     t_cmd = np.broadcast_to(np.arange(steps) * period, (n, steps))
@@ -375,6 +378,25 @@ def plant_schedule(
         odom_delays=np.where(popped, odom.when - odom.pushed, math.nan), odom_delivered=popped.sum(axis=1), odom_lost=odom.lost,
         **sch,
     )
+
+
+SCHEDULE_CHUNK = 64  # rows of the schedule computed together
+
+# what pads each field of a Schedule when chunks of different widths are joined
+_PADS = {"inst": math.inf, "action": NO_ACTION, "early": -1, "odom_sample": 0, "odom_tick": None, "cmd_delays": math.nan, "odom_delays": math.nan}
+
+
+def _join(parts: list[Schedule], steps: int) -> Schedule:
+    """Chunks of rows as one schedule: 2-D fields padded to the widest chunk."""
+    fields = {}
+    for name in Schedule.__dataclass_fields__:
+        arrays = [getattr(p, name) for p in parts]
+        if arrays[0].ndim == 2 and name in _PADS:
+            width = max(a.shape[1] for a in arrays)
+            pad = steps + 2 if name == "odom_tick" else _PADS[name]
+            arrays = [a if a.shape[1] == width else np.concatenate((a, np.full((a.shape[0], width - a.shape[1]), pad, dtype=a.dtype)), axis=1) for a in arrays]
+        fields[name] = np.concatenate(arrays, axis=0)
+    return Schedule(**fields)
 
 
 def _commands(dl: Deliveries, t_end: float, watchdog: float | None, steps: int, period: float) -> dict:

@@ -299,3 +299,54 @@ def test_latency_models_per_cell_in_one_batch(libm):
         ref = _scalar("sinusoid", "ekf-snpid", 0, None, 4.0, p)
         assert np.array_equal(res.commands[:, :, i], ref["commands"])
         _check_metrics(res, i, ref["metrics"])
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.floats(allow_nan=False, allow_infinity=False, min_value=-1e6, max_value=1e6) | st.sampled_from([math.pi, -math.pi, math.nextafter(math.pi, 0.0), math.nextafter(-math.pi, 0.0), 0.0, -0.0, 2 * math.pi]), min_size=1, max_size=40))
+def test_wrap_angle_is_the_scalar_remainder(values):
+    """Both paths of the array wrap (every angle + pi in [0, 2 pi): no remainder; else np.remainder) give Python's bits."""
+    from snpid.protocol.arrays import wrap_angle
+    from snpid.protocol.robot import wrap_angle as scalar_wrap
+
+    got = wrap_angle(np.array(values, dtype=float))
+    assert [g.hex() for g in got.tolist()] == [scalar_wrap(v).hex() for v in values]  # the bits, the zero's sign too
+    inside = [v for v in values if -math.pi <= v < math.pi] or [0.0]  # the path without the remainder
+    assert [g.hex() for g in wrap_angle(np.array(inside)).tolist()] == [scalar_wrap(v).hex() for v in inside]
+
+
+def test_delay_summaries_rows_of_different_lengths():
+    from snpid.cli.batch import delay_summaries
+
+    rng = np.random.default_rng(5)
+    rows = [rng.random(k) * 0.1 for k in (0, 1, 2, 7, 40)]
+    padded = np.full((len(rows), 40), np.nan)
+    for i, r in enumerate(rows):
+        padded[i, : r.size] = r[::-1]  # any order
+    got = delay_summaries(padded, np.array([r.size for r in rows]))
+    for g, r in zip(got, rows):
+        ref = delay_summary(r.tolist())
+        for key in ("count", "mean", "min", "p50", "p90", "p99", "max"):
+            assert g[key] == ref[key], key
+
+
+def test_cells_sharing_networks_share_a_schedule_row(libm):
+    """A gain grid's cells share the network rows of the schedule; cells of other networks and seeds
+    in the same batch keep theirs: each equals its own in-process run."""
+    from snpid.plant_sim.latency import LatencyModel as L
+
+    nets = [(L(), L()), (L(delay=0.03, jitter=0.02), L(delay=0.01)), (L(delay=0.02, loss=0.2), L(delay=0.02, jitter=0.01, jitter_dist="normal"))]
+    cells = []
+    for seed in (0, 4):
+        for cmd, odom in nets:
+            for kp in (0.5, 1.5):
+                c = ControllerOptions(scenario="sinusoid", controller="pid", params={"kp": kp}, seed=seed, duration=3.0, mode="inprocess")
+                cells.append((c, PlantOptions(cmd_latency=cmd, odom_latency=odom)))
+    run = run_batch_cells(cells, record=True)
+    for i, (c, p) in enumerate(cells):
+        sim = simulate(c, p)
+        assert np.array_equal(run.commands[:, :, i], np.array([r.u for r in sim.records])), i
+        assert run.results[i]["metrics"]["rms"] == sim.results["metrics"]["rms"], i
+        assert run.results[i]["applied_delays"]["cmd"]["delay"] == sim.results["applied_delays"]["cmd"]["delay"], i
+    # cells of one network and seed share their timing block's values, and differ from other networks'
+    assert run.results[0]["timing"] == run.results[1]["timing"]
+    assert run.results[0]["timing"] is not run.results[1]["timing"]  # (copies: a caller may edit one)

@@ -124,3 +124,12 @@ latency = st.builds(
 )
 def test_batch_cell_equals_the_inprocess_cell(controller, scenario, models, seed, predictor, noise):
     _compare(_cells(controller, models, scenario=scenario, duration=2.5, seeds=(seed,), predictor=predictor, noise=noise), record=True)
+
+
+def test_schedule_rows_computed_in_chunks(monkeypatch):
+    """plant_schedule computes its rows a chunk at a time and joins them padded: the same runs."""
+    from snpid.plant_sim import batch as plant_batch
+
+    monkeypatch.setattr(plant_batch, "SCHEDULE_CHUNK", 2)
+    models = FEATURES["everything at once"] + FEATURES["Gilbert-Elliott loss (the watchdog fires)"] + FEATURES["per-direction delay"]
+    _compare(_cells("pid", models, seeds=(0, 3), duration=3.0))
