@@ -681,6 +681,7 @@ class BatchPlant:
         t_before = np.where(first[None, :], start[None, :], np.concatenate((start[None, :1].repeat(s.n, axis=0), t_after[:, :-1]), axis=1))
         self.dt = (t_after - t_before).T.copy()  # (slots, rows); exactly 0.0 where a cell stays put
         self.act = np.where(valid, s.action[rowi, np.maximum(at, 0)], NO_ACTION).T.astype(np.int64)
+        self.act_at = np.maximum(self.act, 0) * (4 * self.n)  # where each action's command starts in the flat (ticks, 4, N) wheels
         self.early = np.where(valid, s.early[rowi, np.maximum(at, 0)], -1).T.astype(np.int64)
         self.moves = (self.dt != 0.0).any(axis=1).tolist()
         self.applies = (self.act >= 0).any(axis=1).tolist()
@@ -764,15 +765,15 @@ class BatchPlant:
         dx, dy, dth = twist_from_wheels(kin, d)
         _odometry(self.state, dx, dy, dth, self._work, None if moving.size == self.n else np.equal(dt, 0.0, out=self._work.still))
 
-    def _act(self, action: np.ndarray, wheels: np.ndarray, stops: bool) -> None:
-        """Apply the instants' actions: a command's wheels (clamped), STOP, or nothing."""
+    def _act(self, action: np.ndarray, wheels: np.ndarray, stops: bool, at: np.ndarray) -> None:
+        """Apply the instants' actions: a command's wheels (clamped), STOP, or nothing (``at``: ``act_at``)."""
         apply = (action >= 0).nonzero()[0]
         if apply.size * 4 < self.n:
             if apply.size:
                 w = wheels[action[apply], :, apply].T  # (4, m): each cell's own command
                 self.setpoint[:, apply] = _clamp(w, self.limit)
         else:
-            w = _clamp(wheels.reshape(-1).take(np.maximum(action, 0) * (4 * self.n) + self._wheel_index), self.limit)
+            w = _clamp(wheels.reshape(-1).take(at + self._wheel_index), self.limit)
             if apply.size == self.n:
                 self.setpoint[...] = w
             else:
@@ -798,7 +799,7 @@ class BatchPlant:
                     hit = early == k + 1
                     taken = hit if taken is None else taken | hit
                 if self.applies[slot] or self.stops[slot]:
-                    self._act(self._cells(self.act[slot]), wheels, self.stops[slot])
+                    self._act(self._cells(self.act[slot]), wheels, self.stops[slot], self._cells(self.act_at[slot]))
         self._sample(k + 1, taken)
 
 

@@ -221,6 +221,17 @@ class BatchEkfSnpid(BatchController):
             ex = el.exp(m2a)
             d = 1.0 + ex
             t = (1.0 - ex) / d
+        elif ns * 4 >= small.size * 3:  # mostly small: the exp branch for the few others only
+            m = el.expm1(m2a)
+            ex = 1.0 + m
+            d = 2.0 + m
+            t = -m / d
+            big = (~small).ravel().nonzero()[0]
+            ex_b = el.exp(m2a.ravel()[big])
+            d_b = 1.0 + ex_b
+            ex.ravel()[big] = ex_b
+            d.ravel()[big] = d_b
+            t.ravel()[big] = (1.0 - ex_b) / d_b
         else:
             m = el.expm1(m2a)
             ex_b = el.exp(m2a)

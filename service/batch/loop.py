@@ -195,6 +195,7 @@ class BatchLoop:
         self.stale = np.ascontiguousarray(schedule.stale[rows].T)
         self.any_stale = self.stale.any(axis=1).tolist()
         self._take5 = np.arange(SAMPLE_ROWS)[:, None] * n + np.arange(n)  # flat offsets of a sample's rows
+        self._sample_at = np.maximum(self.current, 0) * (SAMPLE_ROWS * n)  # (steps, N): where each tick's sample starts
         self.predictor = predictor
         if predictor:
             self.assumed = np.ascontiguousarray(schedule.assumed[rows].T)
@@ -218,7 +219,7 @@ class BatchLoop:
         stale = self.any_stale[k]
         active = ~self.stale[k] if stale else None
         n = self.n
-        s = samples.reshape(-1).take(np.maximum(j, 0) * (SAMPLE_ROWS * n) + self._take5)  # (5, N): each cell's sample
+        s = samples.reshape(-1).take(self._sample_at[k] + self._take5)  # (5, N): each cell's sample
         pose = s[:3]
         sincos = (s[3], s[4])
         if self.predictor:
