@@ -33,9 +33,9 @@ OUT = Path(__file__).resolve().parent / "results"
 
 
 def study_cells(n: int, controller: str = "pid", duration: float | None = None) -> list[sw.Cell]:
-    """``n`` cells of a study-like grid (gains x latency x jitter), all in one batch key."""
+    """``n`` cells of a study-like grid (40 gains x 20 latencies x 2 jitters, more seeds past 1600 cells), all in one batch key."""
     spec = sw.SweepSpec(
-        scenarios=["sinusoid"], controllers=[controller], latency=[0.01 * i for i in range(20)], jitter=[0.0, 0.01], seeds=1, duration=duration,
+        scenarios=["sinusoid"], controllers=[controller], latency=[0.01 * i for i in range(20)], jitter=[0.0, 0.01], seeds=max(1, -(-n // 1600)), duration=duration,
         grid=["kp[x,y]=" + ",".join(str(round(0.1 + 0.05 * i, 3)) for i in range(40))] if controller == "pid" else ["alpha=" + ",".join(str(round(0.1 + 0.02 * i, 3)) for i in range(40))],
     )
     cells = spec.cells()
