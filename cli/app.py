@@ -409,7 +409,7 @@ def sweep_cmd(
     crosscheck: Optional[int] = typer.Option(None, "--crosscheck", help="With --engine inprocess or batch: cells re-run over Zenoh in lockstep; a mismatch is an error. Default: 2."),
     grid: Optional[list[str]] = typer.Option(None, "--grid", help="Cross a controller parameter with the rest: KEY=V1,V2,... (values as --param takes them: JSON or text; KEY[x,y]=... sets only those axes, the others keep their value). Repeatable, e.g. --grid 'kp[x,y]=0.1,0.2,0.3' --grid 'ki[x,y]=0.1,0.2'. Applies to the controllers that have KEY."),
     cluster: Optional[str] = typer.Option(None, "--cluster", help="Run the cells on a Dask distributed scheduler, tcp://HOST:PORT (needs pip install 'snpid[dask]'); networked cells run on each worker's loopback. Default: the local pool."),
-    batch_size: Optional[int] = typer.Option(None, "--batch-size", help="With --engine batch: cells per batch (one task). Default: 1024."),
+    batch_size: Optional[int] = typer.Option(None, "--batch-size", help="With --engine batch: cells per batch (one task). Larger batches amortise numpy's per-call cost; peak memory is about 330 MB per worker at 1024 cells, 590 MB at 2048. Default: 2048."),
     direction: Optional[str] = typer.Option(None, "--direction", help="Where the impairment acts, as a grid axis: both, cmd, odom (comma-separated). Default: both."),
     burst_enter: Optional[float] = typer.Option(None, "--burst-enter", help="Gilbert-Elliott loss in every cell: probability good -> bad per message. Default: 0 (off)."),
     burst_exit: Optional[float] = typer.Option(None, "--burst-exit", help="Gilbert-Elliott: probability bad -> good per message. Default: 0.5."),

@@ -251,7 +251,7 @@ class SweepSpec:
     reorder: bool = False
     duplicate: float = 0.0
     pareto_shape: float = 3.0
-    batch_size: int = 1024  # cells per batch of the batch engine (a task of the pool or the cluster)
+    batch_size: int = 2048  # cells per batch of the batch engine (a task of the pool or the cluster); ~590 MB peak per worker
 
     def validate(self) -> "SweepSpec":
         if self.engine not in ENGINES:

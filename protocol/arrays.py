@@ -14,6 +14,7 @@ time (``elementary.exp`` ...). numpy's SIMD kernels for exp, expm1, sin, cos,
 log and pow may differ from libm's (what the scalar path calls through
 ``math``) by one unit in the last place for a few percent of arguments; a test
 swaps in libm (:func:`use_libm`) to prove that everything else is bit-identical.
+Each takes an optional ``out`` array, as numpy's ufuncs do.
 """
 
 from __future__ import annotations
@@ -25,9 +26,11 @@ from typing import Iterator
 
 import numpy as np
 
-from snpid.protocol.robot import wrap_angle as _robot_wrap_angle
-
 from snpid.protocol.robot import MecanumKinematics
+
+#: Rows of a recorded odometry sample in the batch engine: x, y, theta as reported, then sin and
+#: cos of that theta (the plant has them from its integration; the controller's J(theta) reuses them).
+SAMPLE_ROWS = 5
 
 #: The elementary functions of every vectorised path (numpy's by default).
 elementary = SimpleNamespace(exp=np.exp, expm1=np.expm1, sin=np.sin, cos=np.cos, log=np.log, pow=np.power)
@@ -37,12 +40,28 @@ _NUMPY = dict(vars(elementary))
 
 def _libm1(fn):
     vec = np.vectorize(fn, otypes=[float])
-    return lambda x: vec(np.asarray(x, dtype=float))
+
+    def call(x, out=None):
+        r = vec(np.asarray(x, dtype=float))
+        if out is None:
+            return r
+        out[...] = r
+        return out
+
+    return call
 
 
 def _libm2(fn):
     vec = np.vectorize(fn, otypes=[float])
-    return lambda x, y: vec(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+
+    def call(x, y, out=None):
+        r = vec(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        if out is None:
+            return r
+        out[...] = r
+        return out
+
+    return call
 
 
 LIBM = {"exp": _libm1(math.exp), "expm1": _libm1(math.expm1), "sin": _libm1(math.sin), "cos": _libm1(math.cos), "log": _libm1(math.log), "pow": _libm2(math.pow)}
@@ -60,17 +79,22 @@ def use_libm() -> Iterator[None]:
             setattr(elementary, name, fn)
 
 
-def wheels_from_world(kin: MecanumKinematics, theta: np.ndarray, xdot: np.ndarray, ydot: np.ndarray, thetadot: np.ndarray, sincos: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+def wheels_from_world(kin: MecanumKinematics, theta: np.ndarray, xdot: np.ndarray, ydot: np.ndarray, thetadot: np.ndarray, sincos: tuple[np.ndarray, np.ndarray] | None = None, out: np.ndarray | None = None) -> np.ndarray:
     """``MecanumKinematics.wheels_from_world`` for arrays: (4, N) wheel speeds, rad/s (eq. 23).
 
     The matrix itself is the scalar ``wheels_from_twist`` (plain arithmetic, so it takes arrays):
-    one home for J(theta). ``sincos`` = ``(sin theta, cos theta)`` if already known.
+    one home for J(theta). ``sincos`` = ``(sin theta, cos theta)`` if already known; ``out`` a
+    (4, N) array to write to.
     """
     if sincos is None:
         s, c = elementary.sin(theta), elementary.cos(theta)
     else:
         s, c = sincos
-    return np.stack(kin.wheels_from_twist(c * xdot + s * ydot, -s * xdot + c * ydot, thetadot))
+    w = kin.wheels_from_twist(c * xdot + s * ydot, -s * xdot + c * ydot, thetadot)
+    if out is None:
+        return np.stack(w)
+    out[0], out[1], out[2], out[3] = w
+    return out
 
 
 def twist_from_wheels(kin: MecanumKinematics, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -127,8 +151,19 @@ def take_cells(a: np.ndarray, index: np.ndarray) -> np.ndarray:
     return np.stack([flat.take(base + q * n) for q in range(k)])
 
 
-# One angle wrap: protocol.robot's takes floats and arrays alike (``%`` on an array is np.remainder).
-wrap_angle = _robot_wrap_angle
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """``snpid.protocol.robot.wrap_angle`` for arrays: to [-pi, pi), the same remainder as Python's ``%``.
+
+    When every ``angle + pi`` is already in [0, 2 pi) (errors usually are), the remainder is that
+    number itself, exactly (fmod subtracts no multiple), so the slow remainder is skipped.
+    """
+    t = angle + math.pi
+    if t.min() >= 0.0 and t.max() < _TWO_PI:  # (NaN fails)
+        return t - math.pi
+    return np.remainder(t, _TWO_PI) - math.pi
 
 
-__all__ = ["LIBM", "elementary", "integrate_twist", "take_cells", "twist_from_wheels", "use_libm", "wheels_from_world", "wrap_angle"]
+_TWO_PI = 2.0 * math.pi
+
+
+__all__ = ["LIBM", "SAMPLE_ROWS", "elementary", "integrate_twist", "take_cells", "twist_from_wheels", "use_libm", "wheels_from_world", "wrap_angle"]

@@ -5,6 +5,11 @@ age and command latency (``timing`` in the results), the plant the delays it app
 status, ``applied_delays`` in the results), the benchmarks their timings. Percentiles are
 numpy's default (linear interpolation); an empty sample gives ``n`` 0 and None elsewhere, which
 is what JSON and msgpack carry.
+
+The summary depends on the values, not on their order: they are sorted first, so the mean and
+the spread come out to the same bits whatever order a process recorded them in (the plant
+records delays in delivery order, the batch engine computes them per message; both must agree
+exactly).
 """
 
 from __future__ import annotations
@@ -24,9 +29,9 @@ def percentile_key(q: float) -> str:
 def distribution(values: Iterable[float | None], percentiles: Sequence[float] = PERCENTILES) -> dict[str, float | int | None]:
     """``n, mean, std, min, p50, p90, p99, max`` of the values that are not None (std: population)."""
     if isinstance(values, np.ndarray):  # an array holds no None: no Python loop over its values
-        a = np.asarray(values, dtype=float).ravel()
+        a = np.sort(np.asarray(values, dtype=float).ravel())
     else:
-        a = np.asarray([v for v in values if v is not None], dtype=float)
+        a = np.sort(np.asarray([v for v in values if v is not None], dtype=float))
     keys = [percentile_key(q) for q in percentiles]
     if a.size == 0:
         return {"n": 0, "mean": None, "std": None, "min": None, **{k: None for k in keys}, "max": None}
@@ -35,7 +40,7 @@ def distribution(values: Iterable[float | None], percentiles: Sequence[float] = 
         "n": int(a.size),
         "mean": float(a.mean()),
         "std": float(a.std()),
-        "min": float(a.min()),
+        "min": float(a[0]),
         **{k: float(v) for k, v in zip(keys, qs)},
-        "max": float(a.max()),
+        "max": float(a[-1]),
     }

@@ -243,3 +243,14 @@ def test_rate_limited_log_writes_the_first_n_then_one_in_every_and_counts_all(ke
             expected.append(f"bad {key} (#{n}" + (f"; from now on one in {every} is logged)" if n == first else ")"))
     assert handler.lines == expected
     assert rl.counts == seen  # every occurrence counted, whatever was written
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(min_value=-1e6, max_value=1e6, allow_nan=False), max_size=200), st.randoms(use_true_random=False))
+def test_distribution_depends_on_the_values_not_their_order(values, rnd) -> None:
+    """The plant records delays in delivery order, the batch engine per message: the same bits either way."""
+    from snpid.protocol.stats import distribution
+
+    shuffled = list(values)
+    rnd.shuffle(shuffled)
+    assert distribution(values) == distribution(shuffled) == distribution(np.array(shuffled))

@@ -42,23 +42,36 @@ Cells = Sequence[Sequence[AxisController]]  # N cells, each (x, y, theta) contro
 _INF = math.inf
 
 
-def _rows(cells: Cells, get: Any) -> np.ndarray:
-    """A (3, N) float array of ``get(controller)`` for every cell and axis."""
-    return np.array([[float(get(cell[a])) for cell in cells] for a in range(3)], dtype=float)
+class _Cells:
+    """The cells' scalar controllers, each distinct (x, y, theta) tuple read once (cells share them)."""
 
+    def __init__(self, cells: Cells, cls: type, name: str) -> None:
+        unique: dict[int, int] = {}
+        self.distinct: list[tuple[AxisController, AxisController, AxisController]] = []
+        index = []
+        for i, cell in enumerate(cells):
+            j = unique.get(id(cell))
+            if j is None:
+                if len(cell) != 3:
+                    raise ValueError(f"batch {name}: cell {i} has {len(cell)} axis controllers, need 3 (x, y, theta)")
+                for c in cell:
+                    if type(c) is not cls:
+                        raise TypeError(f"batch {name}: cell {i} holds a {type(c).__name__}, expected {cls.__name__}")
+                j = unique[id(cell)] = len(self.distinct)
+                self.distinct.append(tuple(cell))  # type: ignore[arg-type]
+            index.append(j)
+        if not index:
+            raise ValueError(f"batch {name}: no cells")
+        self.index = np.array(index, dtype=np.int64)
+        self.n = len(index)
 
-def _check_cells(cells: Cells, cls: type, name: str) -> list[tuple[AxisController, AxisController, AxisController]]:
-    out = []
-    for i, cell in enumerate(cells):
-        if len(cell) != 3:
-            raise ValueError(f"batch {name}: cell {i} has {len(cell)} axis controllers, need 3 (x, y, theta)")
-        for c in cell:
-            if type(c) is not cls:
-                raise TypeError(f"batch {name}: cell {i} holds a {type(c).__name__}, expected {cls.__name__}")
-        out.append(tuple(cell))
-    if not out:
-        raise ValueError(f"batch {name}: no cells")
-    return out  # type: ignore[return-value]
+    def rows(self, get: Any) -> np.ndarray:
+        """A (3, N) float array of ``get(controller)`` for every cell and axis."""
+        values = np.array([[float(get(cell[a])) for cell in self.distinct] for a in range(3)], dtype=float)
+        return values[:, self.index]
+
+    def all(self) -> list[AxisController]:
+        return [c for cell in self.distinct for c in cell]
 
 
 class BatchController:
@@ -96,12 +109,30 @@ class BatchController:
 
 
 def _clip_error(e: np.ndarray, e_max: float, who: str) -> np.ndarray:
-    """The scalar guards ``check_finite`` and ``clip(e, +-e_max)``, with a two-op fast path."""
-    if not (np.abs(e).max() <= e_max):
+    """The scalar guards ``check_finite`` and ``clip(e, +-e_max)``, with a two-reduction fast path."""
+    if not (e.max() <= e_max and e.min() >= -e_max):  # (NaN fails both)
         if not np.isfinite(e).all():
             raise NonFiniteInput(f"{who}: non-finite error input in the batch")
-        e = np.minimum(np.maximum(e, -e_max), e_max)
+        e = np.clip(e, -e_max, e_max)
     return e
+
+
+def _within(bound: float, *arrays: np.ndarray) -> bool:
+    """Every element of every array in [-bound, bound] (False if any is NaN): reductions, no temporaries."""
+    for a in arrays:  # (a loop, not max() over a generator: 3x cheaper a call)
+        if not (a.max() <= bound and a.min() >= -bound):
+            return False
+    return True
+
+
+def _select(mask: np.ndarray, a: Any, b: Any) -> Any:
+    """``np.where(mask, a, b)``, skipping the select when the mask is all one way (the common case)."""
+    k = int(np.count_nonzero(mask))
+    if k == mask.size:
+        return a
+    if k == 0:
+        return b
+    return np.where(mask, a, b)
 
 
 # ----------------------------------------------------------------------------- EKF-SNPID
@@ -124,28 +155,30 @@ class BatchEkfSnpid(BatchController):
     state_names = ("w1", "w2", "w3", "p11", "p12", "p13", "p22", "p23", "p33", "s", "e_prev", "guards")
 
     def __init__(self, cells: Cells) -> None:
-        cells = _check_cells(cells, EkfSnpid, self.name)
-        backcalcs = {c.backcalc for cell in cells for c in cell}
+        cells = _Cells(cells, EkfSnpid, self.name)
+        backcalcs = {c.backcalc for c in cells.all()}
         if len(backcalcs) != 1:
             raise ValueError(f"batch ekf-snpid: every cell must use the same backcalc, got {sorted(backcalcs)}")
         self.backcalc: str = backcalcs.pop()
-        self.n = len(cells)
-        self.alpha = _rows(cells, lambda c: c.alpha)
+        self.n = cells.n
+        _rows = cells.rows
+        self.alpha = _rows(lambda c: c.alpha)
         self.alpha4 = self.alpha * 4.0  # the scalar computes alpha * 4.0 first: same bits
-        self.r = _rows(cells, lambda c: c.r)
-        self.eta1, self.eta2, self.eta3 = (_rows(cells, lambda c, i=i: c.eta[i]) for i in range(3))
-        self.q1, self.q2, self.q3 = (_rows(cells, lambda c, i=i: c.q[i]) for i in range(3))
-        self.p0 = tuple(_rows(cells, lambda c, i=i: c.p0[i]) for i in range(3))
-        self.limit = _rows(cells, lambda c: _INF if c.limit is None else c.limit)
+        self.r = _rows(lambda c: c.r)
+        self.eta1, self.eta2, self.eta3 = (_rows(lambda c, i=i: c.eta[i]) for i in range(3))
+        self.q1, self.q2, self.q3 = (_rows(lambda c, i=i: c.q[i]) for i in range(3))
+        self.p0 = tuple(_rows(lambda c, i=i: c.p0[i]) for i in range(3))
+        self.limit = _rows(lambda c: _INF if c.limit is None else c.limit)
+        self.neg_limit = -self.limit
         self.has_limit = bool(np.isfinite(self.limit).any())
-        self.a_eff = _rows(cells, lambda c: c.a_eff)
-        self.p_max = _rows(cells, lambda c: _INF if c.p_max is None else c.p_max)
+        self.a_eff = _rows(lambda c: c.a_eff)
+        self.p_max = _rows(lambda c: _INF if c.p_max is None else c.p_max)
         self.has_p_max = bool(np.isfinite(self.p_max).any())
-        self.aw_no_cross = _rows(cells, lambda c: c.aw_no_cross).astype(bool)
+        self.aw_no_cross = _rows(lambda c: c.aw_no_cross).astype(bool)
         self.any_no_cross = bool(self.aw_no_cross.any())
-        self.nonneg = _rows(cells, lambda c: c.nonneg_gains).astype(bool)
+        self.nonneg = _rows(lambda c: c.nonneg_gains).astype(bool)
         self.any_nonneg = bool(self.nonneg.any())
-        self.w_init = tuple(_rows(cells, lambda c, i=i: c.w_init[i]) for i in range(3))
+        self.w_init = tuple(_rows(lambda c, i=i: c.w_init[i]) for i in range(3))
         self.reset()
 
     def reset(self) -> None:
@@ -177,22 +210,41 @@ class BatchEkfSnpid(BatchController):
         alpha = self.alpha
         w1, w2, w3 = self.w1, self.w2, self.w3
         v = w1 * e + w2 * xi + w3 * de
-        # tanh and sech^2 from one exp, both branches of tanh_sech2 then selected
+        # tanh and sech^2 from one exp (tanh_sech2): the expm1 branch where |v| < 0.5, else exp
         a = np.abs(v)
         small = a < 0.5
         m2a = -2.0 * a
-        m = el.expm1(m2a)
-        ex_b = el.exp(m2a)
-        ex = np.where(small, 1.0 + m, ex_b)
-        d = np.where(small, 2.0 + m, 1.0 + ex_b)
-        t = np.where(small, -m, 1.0 - ex_b) / d
-        t = np.where(v < 0.0, -t, t)
-        u = alpha * t
-        if self.has_limit:
-            lim = self.limit
-            ua = np.where(u > lim, lim, np.where(u < -lim, -lim, u))
+        ns = int(np.count_nonzero(small))
+        if ns == small.size:
+            m = el.expm1(m2a)
+            ex = 1.0 + m
+            d = 2.0 + m
+            t = -m / d
+        elif ns == 0:
+            ex = el.exp(m2a)
+            d = 1.0 + ex
+            t = (1.0 - ex) / d
+        elif ns * 4 >= small.size * 3:  # mostly small: the exp branch for the few others only
+            m = el.expm1(m2a)
+            ex = 1.0 + m
+            d = 2.0 + m
+            t = -m / d
+            big = (~small).ravel().nonzero()[0]
+            ex_b = el.exp(m2a.ravel()[big])
+            d_b = 1.0 + ex_b
+            ex.ravel()[big] = ex_b
+            d.ravel()[big] = d_b
+            t.ravel()[big] = (1.0 - ex_b) / d_b
         else:
-            ua = u
+            m = el.expm1(m2a)
+            ex_b = el.exp(m2a)
+            ex = np.where(small, 1.0 + m, ex_b)
+            d = np.where(small, 2.0 + m, 1.0 + ex_b)
+            t = np.where(small, -m, 1.0 - ex_b) / d
+        # t >= 0: -t where v < 0 is t with v's sign, but where v is -0.0 (not < 0: t kept)
+        t = np.copysign(t, v) if not np.count_nonzero(v == 0.0) else np.where(v < 0.0, -t, t)
+        u = alpha * t
+        ua = np.clip(u, self.neg_limit, self.limit) if self.has_limit else u
 
         # ---- anti-windup, eq. (8)-(9) or the linear/hard back-calculation
         big_v = a > alpha  # v > alpha or v < -alpha
@@ -210,16 +262,15 @@ class BatchEkfSnpid(BatchController):
             lo = av < -a_eff
             es = np.where(hi, a_eff - av, np.where(lo, -a_eff - av, 0.0))
             active = hi | lo
-        s_new = xi + es if active is None else np.where(active, xi + es, xi)
+        s_new = xi + es if active is None else _select(active, xi + es, xi)
         if self.any_no_cross:
             cross = self.aw_no_cross & (s_new != 0.0) & ((s_new > 0.0) != (xi > 0.0))
             if active is not None:
                 cross &= active
             s_new = np.where(cross, 0.0, s_new)
-        if not (np.abs(s_new).max() <= _ekf.S_MAX):
-            over = np.abs(s_new) > _ekf.S_MAX
-            self.guards += over
-            s_new = np.where(over, np.where(s_new > 0.0, _ekf.S_MAX, -_ekf.S_MAX), s_new)
+        if not _within(_ekf.S_MAX, s_new):
+            self.guards += np.abs(s_new) > _ekf.S_MAX
+            s_new = np.clip(s_new, -_ekf.S_MAX, _ekf.S_MAX)  # (NaN stays, as the scalar's if/elif)
 
         # ---- EKF training, eq. (10)-(13), hand-unrolled 3x3
         g = self.alpha4 * ex / (d * d)
@@ -265,7 +316,7 @@ class BatchEkfSnpid(BatchController):
             nw2 = np.where(nn & (nw2 < 0.0), 0.0, nw2)
             nw3 = np.where(nn & (nw3 < 0.0), 0.0, nw3)
         wm = _ekf.W_MAX
-        if not (np.abs(nw1).max() <= wm and np.abs(nw2).max() <= wm and np.abs(nw3).max() <= wm):
+        if not _within(wm, nw1, nw2, nw3):
             bad = ~((np.abs(nw1) <= wm) & (np.abs(nw2) <= wm) & (np.abs(nw3) <= wm))
             self.guards += bad
             nw1 = np.where(np.isnan(nw1), w1, np.clip(nw1, -wm, wm))
@@ -313,17 +364,19 @@ class BatchPid(BatchController):
     state_names = ("s", "e_prev", "u_raw")
 
     def __init__(self, cells: Cells) -> None:
-        cells = _check_cells(cells, self._cls, self.name)
-        self.n = len(cells)
-        self.kp = _rows(cells, lambda c: c.kp)
-        self.ki = _rows(cells, lambda c: c.ki)
-        self.kd = _rows(cells, lambda c: c.kd)
-        self.limit = _rows(cells, lambda c: _INF if c.limit is None else c.limit)
+        cells = _Cells(cells, self._cls, self.name)
+        self.n = cells.n
+        _rows = cells.rows
+        self.kp = _rows(lambda c: c.kp)
+        self.ki = _rows(lambda c: c.ki)
+        self.kd = _rows(lambda c: c.kd)
+        self.limit = _rows(lambda c: _INF if c.limit is None else c.limit)
+        self.neg_limit = -self.limit
         self.has_limit = bool(np.isfinite(self.limit).any())
         self._init_extra(cells)
         self.reset()
 
-    def _init_extra(self, cells: Cells) -> None:
+    def _init_extra(self, cells: "_Cells") -> None:
         pass
 
     def reset(self) -> None:
@@ -337,16 +390,12 @@ class BatchPid(BatchController):
     def _law(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         e = _clip_error(np.asarray(e, dtype=float), _pid.E_MAX, self.name)
         s = self.s + e
-        if not (np.abs(s).max() <= _pid.S_MAX):
-            s = np.minimum(np.maximum(s, -_pid.S_MAX), _pid.S_MAX)
+        if not _within(_pid.S_MAX, s):
+            s = np.clip(s, -_pid.S_MAX, _pid.S_MAX)
         u = self.kp * e + self.ki * s + self.kd * (e - self.e_prev)
-        if not (np.abs(u).max() <= _pid.U_MAX):  # the scalar _finite(): NaN -> 0, clip +-1e300
-            u = np.where(np.isnan(u), 0.0, np.minimum(np.maximum(u, -_pid.U_MAX), _pid.U_MAX))
-        if self.has_limit:
-            lim = self.limit
-            us = np.where(u > lim, lim, np.where(u < -lim, -lim, u))
-        else:
-            us = u
+        if not _within(_pid.U_MAX, u):  # the scalar _finite(): NaN -> 0, clip +-1e300
+            u = np.where(np.isnan(u), 0.0, np.clip(u, -_pid.U_MAX, _pid.U_MAX))
+        us = np.clip(u, self.neg_limit, self.limit) if self.has_limit else u
         self.s = s
         self.e_prev = e
         self.u_raw = u
@@ -365,8 +414,8 @@ class BatchPidAw(BatchPid):
     name = "pid-aw"
     _cls = PidAw
 
-    def _init_extra(self, cells: Cells) -> None:
-        self.kb = _rows(cells, lambda c: c.correction_gain)
+    def _init_extra(self, cells: "_Cells") -> None:
+        self.kb = cells.rows(lambda c: c.correction_gain)
         self.ki_safe = np.where(self.ki != 0.0, self.ki, 1.0)
 
     def update(self, e: np.ndarray) -> np.ndarray:
