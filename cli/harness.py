@@ -47,10 +47,10 @@ class InProcessLink(LockstepLink):
         self.model = model
         self.true_poses = true_poses
 
-    def read(self, now: float) -> Received:
+    def read(self, now: float, behind: float = 0.0) -> Received:
         if self.true_poses is not None:
             self.true_poses.append(self.model.true_pose)
-        return super().read(now)
+        return super().read(now, behind)
 
 
 def plant_options_for(controller: ControllerOptions, plant: PlantOptions | None = None) -> PlantOptions:

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-from snpid.protocol.keys import check_robot_id
+from snpid.protocol.keys import check_robot_id, id_text, parse_id
 from snpid.protocol.options import Option, OptionTable, choice, floats, integer, number, probability, text_of
 from snpid.protocol.robot import PRESETS, Geometry, geometry as geometry_preset
 from snpid.protocol.session import SESSION_OPTIONS, SessionConfig, endpoint
@@ -41,6 +41,9 @@ from .youbot import YoubotPlant
 
 MODES = ("realtime", "lockstep")
 LOG_LEVELS = ("debug", "info", "warning", "error")
+# The fastest odometry a plant publishes: 1 kHz, the youBot's EtherCAT cycle. It bounds what one
+# lockstep step may span (snpid.protocol.messages.max_step_span: 0.119 s at 1 kHz, 5.95 s at 20 Hz).
+MAX_ODOM_RATE = 1000.0
 
 
 # ----------------------------------------------------------------------------- values as text
@@ -147,7 +150,7 @@ PLANT_MODEL_OPTIONS = OptionTable(
         _row("quantize_rpm", "--quantize-rpm", False, "Round wheel setpoints to whole motor rpm, as the youBot driver does.", PLANT_PANEL),
         _row("encoder_ticks", "--encoder-ticks", False, "Read wheel angles in whole encoder ticks.", PLANT_PANEL),
         _row("watchdog", "--watchdog", 0.2, "No wheel command for this long stops the wheels (0 disables the watchdog).", PLANT_PANEL, **_DURATION),
-        _row("odom_rate", "--odom-rate", 20.0, "Odometry rate, Hz. In real time the plant's and the controller's clocks are not phase-aligned: at 20 Hz the newest odometry is up to 50 ms old at a tick.", PLANT_PANEL, unit="Hz", parse=number("an odometry rate", lo=0.0, lo_open=True), metavar="HZ"),
+        _row("odom_rate", "--odom-rate", 20.0, f"Odometry rate, Hz (at most {MAX_ODOM_RATE:g}). In real time the plant's and the controller's clocks are not phase-aligned: at 20 Hz the newest odometry is up to 50 ms old at a tick.", PLANT_PANEL, unit="Hz", parse=number("an odometry rate", lo=0.0, lo_open=True, hi=MAX_ODOM_RATE), metavar="HZ"),
     ]
 )
 
@@ -180,10 +183,15 @@ PLANT_PROCESS_OPTIONS = OptionTable(
         _row("mode", "--mode", "realtime", "realtime: the wall clock, odometry published at --odom-rate. lockstep: simulated time, advanced only by sim/step queries.", PROCESS_PANEL, parse=choice(MODES), metavar="MODE"),
         _row("log_level", "--log-level", "info", "What the plant logs to stderr: debug, info, warning or error.", PROCESS_PANEL, parse=choice(LOG_LEVELS), metavar="LEVEL"),
         _row("status_out", "--status-out", None, "On exit, write the final status here (JSON, with every applied delay).", PROCESS_PANEL, parse=Path, metavar="FILE"),
+        _row("plant_id", "--plant-id", None, "This plant's id, 16 hex digits, on every odometry message and in its liveliness token snpid/ROBOT/alive/plant/ID. Default: a random one per process (snpid run gives its plant the run's id and drives only that plant).", PROCESS_PANEL, parse=parse_id, text=id_text, metavar="ID"),
+        _row("endpoint_out", "--endpoint-out", None, "Once listening, write {plant, endpoint, pid} as JSON here (atomically); if the session cannot be opened, {plant, error}. With --port 0 it is how a launcher learns the port.", PROCESS_PANEL, parse=Path, metavar="FILE"),
     ]
 )
 
-PLANT_SESSION_OPTIONS = SESSION_OPTIONS.select("robot", "port", "host", "zenoh_config")
+# A plant listens: port 0 takes any free one (the bound endpoint is reported with --endpoint-out).
+PLANT_SESSION_OPTIONS = SESSION_OPTIONS.select("robot", "port", "host", "zenoh_config").replace(
+    "port", parse=integer("a TCP port or 0", lo=0, hi=65535), help="The TCP port the plant listens on (0: any free one, reported by --endpoint-out)."
+)
 
 _DEFAULTS = {**PLANT_OPTIONS.defaults(), **PLANT_PROCESS_OPTIONS.defaults(), **PLANT_SESSION_OPTIONS.defaults()}
 
@@ -219,10 +227,13 @@ class PlantOptions:
     log_level: str = _DEFAULTS["log_level"]
     status_out: Path | None = _DEFAULTS["status_out"]
     initial_pose: tuple[float, float, float] = _DEFAULTS["initial_pose"]
+    plant_id: int | None = _DEFAULTS["plant_id"]
+    endpoint_out: Path | None = _DEFAULTS["endpoint_out"]
 
     def __post_init__(self) -> None:
         check_robot_id(self.robot)
-        endpoint(self.port, self.host)  # validates the port
+        if not (isinstance(self.port, int) and not isinstance(self.port, bool) and 0 <= self.port < 65536):
+            raise ValueError(f"invalid port {self.port!r}: must be 0 (any free one) or 1-65535")
         if self.geometry not in PRESETS:
             raise ValueError(f"unknown geometry preset {self.geometry!r}; choose one of {', '.join(PRESETS)}")
         if self.wheel_limit is not None and (isinstance(self.wheel_limit, bool) or not (self.wheel_limit > 0.0)):
@@ -236,8 +247,10 @@ class PlantOptions:
         else:
             if isinstance(self.watchdog, bool) or not isinstance(self.watchdog, (int, float)) or math.isnan(self.watchdog) or self.watchdog < 0.0:
                 raise ValueError(f"watchdog must be >= 0 s (0 disables it), got {self.watchdog!r}")
-        if isinstance(self.odom_rate, bool) or not isinstance(self.odom_rate, (int, float)) or not (math.isfinite(self.odom_rate) and self.odom_rate > 0.0):
-            raise ValueError(f"odometry rate must be a finite number > 0 Hz, got {self.odom_rate!r}")
+        if isinstance(self.odom_rate, bool) or not isinstance(self.odom_rate, (int, float)) or not (math.isfinite(self.odom_rate) and 0.0 < self.odom_rate <= MAX_ODOM_RATE):
+            raise ValueError(f"odometry rate must be a number in (0, {MAX_ODOM_RATE:g}] Hz, got {self.odom_rate!r}")
+        if self.plant_id is not None and (isinstance(self.plant_id, bool) or not isinstance(self.plant_id, int) or not 0 <= self.plant_id < 2**64):
+            raise ValueError(f"plant id must be a 64-bit unsigned integer, got {self.plant_id!r}")
         for name in ("cmd_latency", "odom_latency"):
             if not isinstance(getattr(self, name), LatencyModel):
                 raise ValueError(f"{name} must be a LatencyModel, got {type(getattr(self, name)).__name__}")
@@ -271,10 +284,12 @@ class PlantOptions:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         d["cmd_latency"] = self.cmd_latency.to_dict()
         d["odom_latency"] = self.odom_latency.to_dict()
-        for k in ("zenoh_config", "status_out"):
+        for k in ("zenoh_config", "status_out", "endpoint_out"):
             d[k] = None if d[k] is None else str(d[k])
         if d["wheel_limit"] is not None and math.isinf(d["wheel_limit"]):
             d["wheel_limit"] = "inf"
+        if d["plant_id"] is not None:
+            d["plant_id"] = id_text(d["plant_id"])
         return d
 
     def flag_values(self) -> dict[str, Any]:
@@ -338,8 +353,12 @@ def plant_options(values: Mapping[str, Any], **fields: Any) -> PlantOptions:
 
 
 # ----------------------------------------------------------------------------- the model
-def build_plant(options: PlantOptions, t0: float = 0.0) -> YoubotPlant:
-    """The pure plant model for these options (what both the node and the in-process harness run)."""
+def build_plant(options: PlantOptions, t0: float = 0.0, plant_id: int | None = None, require_token: bool = False) -> YoubotPlant:
+    """The pure plant model for these options (what both the node and the in-process harness run).
+
+    ``plant_id``: the id it stamps on its odometry (default ``options.plant_id``, else 0);
+    ``require_token``: see :class:`~snpid.plant_sim.youbot.YoubotPlant` (the node's).
+    """
     theta = options.odom_noise if options.odom_noise_theta is None else options.odom_noise_theta
     return YoubotPlant(
         options.resolved_geometry(),
@@ -355,4 +374,6 @@ def build_plant(options: PlantOptions, t0: float = 0.0) -> YoubotPlant:
         odom_latency=options.odom_latency,
         seed=options.seed,
         t0=t0,
+        plant_id=(options.plant_id or 0) if plant_id is None else plant_id,
+        require_token=require_token,
     )

@@ -7,11 +7,17 @@ forward (``advance(until)``).
 
 Events and their order
 ----------------------
+* ``controller_token(session, alive)``: a controller session's liveliness token
+  appeared or went (the shell watches ``snpid/<robot>/alive/controller/*``; the
+  in-process harness announces its one session).
 * ``receive_command(cmd, t)``: a decoded command arrived at ``t`` (clamped to
-  the plant time if earlier). A ``seq`` equal to the last received one is a
-  ``duplicate``, a lower one ``stale``; both are rejected. Accepted commands go
-  through the inbound :class:`DeliveryQueue` (``cmd_latency``); a lost one is
-  counted ``dropped``.
+  the plant time if earlier). It must come from a session whose token is up
+  (with ``require_token``; else ``no_token``) and that is in charge (below; else ``not_owner``, and the
+  next odometry carries ``FLAG_CONTESTED``). Within the owner's session a
+  ``seq`` equal to the last received one is a ``duplicate``, a lower one
+  ``stale``; both are rejected. Accepted commands go through the inbound
+  :class:`DeliveryQueue` (``cmd_latency``; at most ``MAX_PENDING_COMMANDS`` in
+  flight, beyond that ``queue_full``); a lost one is counted ``dropped``.
 * ``advance(until)`` integrates piecewise between events. At one instant the
   order is: (1) take the odometry sample due then (it sees the state just
   before the instant's discrete events), (2) apply the commands delivered then
@@ -27,11 +33,26 @@ Events and their order
 * With zero delay a command received at ``t`` is applied at ``t`` before the
   base moves past ``t``, and a sample taken at ``t`` is deliverable at ``t``.
 
-Lockstep: ``lockstep_start()`` is exactly ``advance(t0)`` and
-``pop_odometry(t0)`` (a step with ``t = until = t0`` and no command does the
-same), then ``lockstep_step(StepRequest(seq, t, t + T, cmd))`` per tick. The
-networked lockstep node calls these same methods, so it reproduces an
-in-process run bit for bit.
+One controller in charge
+------------------------
+The plant takes commands (and lockstep steps) from one controller session at a time, its
+``owner``. A session takes charge with its first command when nobody is in charge; the owner
+keeps it until its token goes, or, with the watchdog on, until it has been silent for the
+watchdog time and the watchdog has stopped the wheels: then the next session to command takes
+charge. A change of owner starts the command numbering over (``cmd_seq`` -1 in odometry until
+the newcomer's first command is applied); commands of the previous owner still in the delivery
+queue are dropped when due (``late``). A command from anyone else is refused ``not_owner``,
+whatever its ``seq``, so no forged number can lock the owner out. Every odometry message names
+the ``owner`` and the ``plant``.
+
+Lockstep: ``lockstep_start(session)`` is exactly ``advance(t0)`` and
+``pop_odometry(t0)`` with ``session`` in charge (a step of that session with
+``t = until = t0`` and no command does the same), then ``lockstep_step(StepRequest(seq, t, t + T, cmd))`` per tick. A step
+must come from the owner (or take charge as a command does), ``t`` must equal the
+plant's time, ``seq`` must increase within the session and the span must fit in
+one reply (:func:`snpid.protocol.messages.max_step_span`); otherwise it raises
+:class:`StepRefused` with a code, having changed nothing. The networked lockstep
+node calls these same methods, so it reproduces an in-process run bit for bit.
 """
 
 from __future__ import annotations
@@ -42,7 +63,8 @@ from typing import Any
 
 import numpy as np
 
-from snpid.protocol.messages import ERROR_CODES, FLAG_LIMITED, FLAG_RESET, FLAG_TIMEOUT, Odometry, StepReply, StepRequest, WheelCommand
+from snpid.protocol.keys import id_text
+from snpid.protocol.messages import ERROR_CODES, FLAG_CONTESTED, FLAG_LIMITED, FLAG_RESET, FLAG_TIMEOUT, MAX_REPLY_ODOMETRY, Odometry, StepReply, StepRequest, WheelCommand, max_step_span
 from snpid.protocol.robot import Geometry, MecanumKinematics
 
 from .base import KinematicBase
@@ -53,7 +75,18 @@ from .latency import DeliveryQueue, LatencyModel
 # sample in that step. ``sampled`` is the plant time at which it was taken.
 SAMPLE_SNAP = 1e-9  # s
 
-FLAG_NAMES = {FLAG_TIMEOUT: "timeout", FLAG_LIMITED: "limited", FLAG_RESET: "reset"}
+FLAG_NAMES = {FLAG_TIMEOUT: "timeout", FLAG_LIMITED: "limited", FLAG_RESET: "reset", FLAG_CONTESTED: "contested"}
+# Commands in flight through the inbound delivery queue at most: a flood of valid commands at
+# any rate (with a delay, each waits in the queue) cannot grow the plant without bound.
+MAX_PENDING_COMMANDS = 4096
+
+
+class StepRefused(ValueError):
+    """A lockstep step the plant does not take; ``code`` is counted, ``str()`` is the reply's text."""
+
+    def __init__(self, code: str, text: str) -> None:
+        super().__init__(text)
+        self.code = code
 
 
 def derive_seeds(seed: int, n: int) -> list[int]:
@@ -90,6 +123,12 @@ class YoubotPlant:
         Start time, s: the first odometry sample is taken at ``t0``.
     initial_pose : (x, y, theta)
         Where the base starts (m, rad); the odometry starts there too.
+    plant_id : int
+        This plant's id, stamped on every odometry message and step reply.
+    require_token : bool
+        Take commands only from sessions whose liveliness token is up (the process shell turns
+        it on: it watches the tokens); a model driven directly, as the in-process harness does,
+        has no tokens to watch.
     """
 
     def __init__(
@@ -108,6 +147,8 @@ class YoubotPlant:
         seed: int = 0,
         t0: float = 0.0,
         initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        plant_id: int = 0,
+        require_token: bool = False,
     ) -> None:
         if watchdog is not None and (isinstance(watchdog, bool) or not (watchdog >= 0.0)):
             raise ValueError(f"watchdog must be >= 0 s (0 or None disables it), got {watchdog!r}")
@@ -124,6 +165,8 @@ class YoubotPlant:
         self.cmd_latency = LatencyModel.none() if cmd_latency is None else cmd_latency
         self.odom_latency = LatencyModel.none() if odom_latency is None else odom_latency
         self.seed = seed
+        self.plant_id = plant_id
+        self.require_token = require_token
         self.t0 = float(t0)
         cmd_seed, odom_seed, base_seed = derive_seeds(seed, 3)
         self.base = KinematicBase(
@@ -137,14 +180,19 @@ class YoubotPlant:
             initial_pose=initial_pose,
         )
         self.initial_pose = tuple(float(v) for v in initial_pose)
-        # items are (controller epoch, command): see new_controller()
+        # items are (owner session, command): a previous owner's are dropped when due
         self.cmd_queue: DeliveryQueue[tuple[int, WheelCommand]] = DeliveryQueue(self.cmd_latency, cmd_seed)
         self.odom_queue: DeliveryQueue[Odometry] = DeliveryQueue(self.odom_latency, odom_seed)
         self.t = self.t0
         self._sample_index = 0
         self._odom_seq = 0
         self._last_rx_seq = -1
-        self._epoch = 0
+        self._last_step_seq = -1
+        self.owner: int | None = None
+        self._owner_since: float | None = None
+        self._owner_last_rx = self.t0
+        self._controllers: set[int] = set()
+        self._contested = False
         self._last_cmd: WheelCommand | None = None
         self._last_applied_at: float | None = None
         self._deadline = None if self.watchdog is None else self.t0 + self.watchdog
@@ -165,6 +213,11 @@ class YoubotPlant:
             "resets": 0,
             "odom_sampled": 0,
             "controller_sessions": 0,
+            "owner_changes": 0,
+            "owner_released": 0,
+            "not_owner": 0,
+            "no_token": 0,
+            "queue_full": 0,
         }
         self.rejected: dict[str, int] = {code: 0 for code in ERROR_CODES}
 
@@ -176,33 +229,73 @@ class YoubotPlant:
             self.count_rejected("out_of_range")
             return None
         self.counters["received"] += 1
+        if t < self.t:
+            t = self.t
+        refused = self._admit(cmd.session, t)
+        if refused is not None:
+            self.counters[refused] += 1
+            return None
         if cmd.seq == self._last_rx_seq:
             self.counters["duplicate"] += 1
             return None
         if cmd.seq < self._last_rx_seq:
             self.counters["stale"] += 1
             return None
+        if len(self.cmd_queue) >= MAX_PENDING_COMMANDS:
+            self.counters["queue_full"] += 1
+            return None
         self._last_rx_seq = cmd.seq
+        self._owner_last_rx = t
         self.counters["accepted"] += 1
-        if t < self.t:
-            t = self.t
-        return self.cmd_queue.push((self._epoch, cmd), t)
+        return self.cmd_queue.push((cmd.session, cmd), t)
 
-    def new_controller(self) -> None:
-        """A controller session began (its liveliness token appeared): forget the previous one's numbering.
+    # ------------------------------------------------------------------ who is in charge
+    def controller_token(self, session: int, alive: bool) -> None:
+        """A controller session's liveliness token appeared (``alive``) or went.
 
-        A restarted controller numbers its commands from 0 again; without this every one
-        would be rejected as ``stale`` after a first controller. The previous controller's
-        commands still in the delivery queue are dropped when due (counted ``late``), and
-        the acknowledgement echoed in the odometry starts over (``cmd_seq`` -1 until the
-        newcomer's first command is applied). Setpoints and watchdog are untouched: if the
-        previous controller died, the watchdog has stopped the wheels or will.
+        Only a session with a token may command. When the owner's token goes, nobody is in
+        charge until the next session commands (the setpoints stay as they are: if the owner
+        died, the watchdog stops the wheels).
         """
-        self.counters["controller_sessions"] += 1
-        self._epoch += 1
+        if alive:
+            if session not in self._controllers:
+                self._controllers.add(session)
+                self.counters["controller_sessions"] += 1
+            return
+        self._controllers.discard(session)
+        if session == self.owner:
+            self.owner = None
+            self._owner_since = None
+            self.counters["owner_released"] += 1
+
+    def _admit(self, session: int, t: float) -> str | None:
+        """Whether ``session`` may command at ``t``: None (taking charge if it may), or the refusal code."""
+        if self.require_token and session not in self._controllers:
+            self._contested = True
+            return "no_token"
+        if session == self.owner:
+            return None
+        silent = self.watchdog is not None and self._timed_out and t - self._owner_last_rx >= self.watchdog
+        if self.owner is None or silent:
+            self._take_charge(session, t)
+            return None
+        self._contested = True
+        return "not_owner"
+
+    def _take_charge(self, session: int, t: float) -> None:
+        """``session`` is in charge from ``t``: its numbering starts over, so does the acknowledgement."""
+        self.owner = session
+        self._owner_since = t
+        self._owner_last_rx = t
         self._last_rx_seq = -1
+        self._last_step_seq = -1
         self._last_cmd = None
         self._last_applied_at = None
+        self.counters["owner_changes"] += 1
+
+    def owner_text(self) -> str:
+        """Who is in charge, for a message."""
+        return "nobody" if self.owner is None else f"controller {id_text(self.owner)}"
 
     def count_rejected(self, code: str) -> None:
         """Count a payload the decoder rejected (``MessageError.code``). Changes no dynamics."""
@@ -225,6 +318,7 @@ class YoubotPlant:
             pose, angles, velocities = self.base.sample_odometry()
             flags = self.flags
             self._reset_pending = False
+            self._contested = False
             last = self._last_cmd
             o = Odometry(
                 seq=self._odom_seq,
@@ -237,15 +331,17 @@ class YoubotPlant:
                 cmd_sent=None if last is None else last.sent,
                 cmd_applied=self._last_applied_at,
                 flags=flags,
+                plant=self.plant_id,
+                owner=self.owner,
             )
             self._odom_seq += 1
             self.counters["odom_sampled"] += 1
             self.odom_queue.push(o, ts)
 
     def _discrete_events(self) -> None:
-        for _, (epoch, cmd) in self.cmd_queue.pop_due(self.t):
+        for _, (session, cmd) in self.cmd_queue.pop_due(self.t):
             last = self._last_cmd
-            if epoch != self._epoch:  # sent by a controller that has been replaced
+            if session != self.owner:  # sent by a controller no longer in charge
                 self.counters["late"] += 1
                 continue
             if last is not None and cmd.seq <= last.seq:
@@ -314,6 +410,8 @@ class YoubotPlant:
             f |= FLAG_LIMITED
         if self._reset_pending:
             f |= FLAG_RESET
+        if self._contested:
+            f |= FLAG_CONTESTED
         return f
 
     @property
@@ -337,17 +435,41 @@ class YoubotPlant:
         self.counters["resets"] += 1
 
     # ------------------------------------------------------------------ lockstep
-    def lockstep_start(self) -> list[Odometry]:
-        """Take the sample at ``t0`` and return what is delivered at ``t0``."""
+    def lockstep_start(self, session: int | None = None) -> list[Odometry]:
+        """Take the sample at ``t0`` and return what is delivered at ``t0`` (``session``: who takes charge first)."""
+        if session is not None and self._admit(session, self.t0) is not None:
+            raise StepRefused("not_owner", f"not_owner: {self.owner_text()} is in charge")
         self.advance(self.t0)
         return self.pop_odometry(self.t0)
 
     def lockstep_step(self, request: StepRequest) -> StepReply:
-        """One lockstep tick: receive the command at ``t``, advance to ``until``, reply with the odometry due."""
+        """One lockstep tick: receive the command at ``t``, advance to ``until``, reply with the odometry due.
+
+        Raises :class:`StepRefused` (nothing changed but, possibly, who is in charge) if the step
+        is not the owner's, not at the plant's time, not numbered after the previous one, or
+        longer than one reply can carry.
+        """
+        refused = self._admit(request.session, self.t)
+        if refused is not None:
+            self.counters[refused] += 1
+            if refused == "no_token":
+                raise StepRefused(refused, f"no_token: session {id_text(request.session)} holds no liveliness token (declare snpid/<robot>/alive/controller/{id_text(request.session)} first)")
+            raise StepRefused(refused, f"not_owner: another controller {id_text(self.owner)} is in charge")  # type: ignore[arg-type]
+        if request.seq <= self._last_step_seq:
+            raise StepRefused("seq_order", f"seq_order: step {request.seq} does not follow step {self._last_step_seq} of this session")
+        if request.t != self.t:
+            raise StepRefused("time_mismatch", f"time_mismatch: step t = {request.t!r} s is not the plant's time {self.t!r} s")
+        span = max_step_span(self.odom_period)
+        if request.until - self.t > span:
+            raise StepRefused("too_long", f"too_long: a step to until = {request.until:g} s spans {request.until - self.t:g} s; at {1 / self.odom_period:g} Hz odometry one reply holds at most {span:g} s")
+        self._last_step_seq = request.seq
         if request.command is not None:
             self.receive_command(request.command, request.t)
         self.advance(request.until)
-        return StepReply(seq=request.seq, t=self.t, odometry=tuple(self.pop_odometry(request.until)))
+        odometry = tuple(self.pop_odometry(request.until))
+        if len(odometry) > MAX_REPLY_ODOMETRY:  # held back by an earlier delay: too many for one reply
+            raise StepRefused("reply_overflow", f"reply_overflow: {len(odometry)} odometry messages are due at {request.until:g} s, more than one reply holds ({MAX_REPLY_ODOMETRY})")
+        return StepReply(seq=request.seq, t=self.t, odometry=odometry, plant=self.plant_id, owner=self.owner)
 
     # ------------------------------------------------------------------ status
     def params(self) -> dict[str, Any]:
@@ -393,6 +515,10 @@ class YoubotPlant:
         last = self._last_cmd
         flags = self.flags
         return {
+            "plant": id_text(self.plant_id),
+            "owner": None if self.owner is None else id_text(self.owner),
+            "owner_since": self._owner_since,
+            "controllers": sorted(id_text(c) for c in self._controllers),
             "t": self.t,
             "uptime": now - self.t0,
             "params": self.params(),

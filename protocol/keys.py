@@ -8,18 +8,51 @@ key                            kind        payload
 ``snpid/<robot>/base/status``     query    reply: ``status`` map (params, counters, flags)
 ``snpid/<robot>/base/reset``      query    zero the odometry (driver's setBasePosition)
 ``snpid/<robot>/sim/step``        query    lockstep ``step`` -> ``step_reply``
-``snpid/<robot>/alive/plant``     liveliness token of the plant process
-``snpid/<robot>/alive/controller`` liveliness token of the controller process
+``snpid/<robot>/alive/plant/<id>``       liveliness token of one plant process
+``snpid/<robot>/alive/controller/<id>``  liveliness token of one controller session
 =============================  ==========  =====================================
+
+Identity: every plant process and every controller session has a random 64-bit id
+(:func:`new_id`), an unsigned integer on the wire (``plant``, ``session``, ``owner`` in
+``snpid.protocol.messages``) and 16 lower-case hex digits in its liveliness key
+(:func:`id_text`), so two of anything are two tokens (Zenoh merges tokens declared on one
+key: a subscriber would see one). Watch ``.../alive/plant/*`` to see every plant.
 """
 
 from __future__ import annotations
 
 import re
+import secrets
 from dataclasses import dataclass
 
 DEFAULT_ROBOT = "youbot"
 _ROBOT_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+
+
+_ID_TEXT = re.compile(r"^[0-9a-f]{16}$")
+
+
+def new_id() -> int:
+    """A fresh random 64-bit id for a plant process or a controller session."""
+    return secrets.randbits(64)
+
+
+def id_text(ident: int) -> str:
+    """An id as it appears in keys and messages for people: 16 lower-case hex digits."""
+    return f"{ident:016x}"
+
+
+def parse_id(text: str) -> int:
+    """An id from its 16 hex digits (what :func:`id_text` writes); ValueError otherwise."""
+    if not isinstance(text, str) or not _ID_TEXT.match(text.lower()):
+        raise ValueError(f"invalid id {text!r}: expected 16 hex digits (e.g. 00c0ffee00c0ffee)")
+    return int(text, 16)
+
+
+def id_of_key(key: str) -> int | None:
+    """The id a liveliness key ends with (``.../alive/plant/<16 hex>``), or None if it ends otherwise."""
+    last = str(key).rsplit("/", 1)[-1]
+    return int(last, 16) if _ID_TEXT.match(last) else None
 
 
 def check_robot_id(robot: str) -> str:
@@ -63,9 +96,19 @@ class Keys:
         return f"{self.prefix}/sim/step"
 
     @property
-    def alive_plant(self) -> str:
-        return f"{self.prefix}/alive/plant"
+    def alive_plants(self) -> str:
+        """Every plant's token (a wildcard to watch)."""
+        return f"{self.prefix}/alive/plant/*"
 
     @property
-    def alive_controller(self) -> str:
-        return f"{self.prefix}/alive/controller"
+    def alive_controllers(self) -> str:
+        """Every controller session's token (a wildcard to watch)."""
+        return f"{self.prefix}/alive/controller/*"
+
+    def alive_plant(self, plant: int) -> str:
+        """The token of plant ``plant``."""
+        return f"{self.prefix}/alive/plant/{id_text(plant)}"
+
+    def alive_controller(self, session: int) -> str:
+        """The token of controller session ``session``."""
+        return f"{self.prefix}/alive/controller/{id_text(session)}"

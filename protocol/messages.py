@@ -1,50 +1,56 @@
 """The wire messages between controller and plant: versioned msgpack, strict decoders.
 
 Every message is a msgpack map with string keys, a schema version ``"v"`` and a
-type tag ``"type"``, a sequence number ``"seq"`` and monotonic timestamps in
-seconds (the sender's ``time.monotonic()`` in real time; simulated time in
-lockstep). Decoding is strict: anything that is not exactly a valid message of
-the expected type raises a subclass of :class:`MessageError` whose ``code`` the
-receiver counts (``counters[err.code] += 1``) and logs. Non-finite numbers never
-get past a decoder, so they cannot reach a wheel.
+type tag ``"type"``. What each type holds is one table below (:data:`WHEEL_CMD`,
+:data:`ODOMETRY`, :data:`STEP`, :data:`STEP_REPLY`): a row per field with its name,
+its kind (what values it takes) and what it means. The encoder and the strict
+decoder of a type are driven by its table, so the table is the schema (a JSON
+Schema can be generated from it: :data:`MESSAGES`, the kinds' attributes).
 
-Messages (``SCHEMA_VERSION`` = 1)
---------------------------------
-``wheel_cmd``  controller -> plant, key ``snpid/<robot>/base/wheel_cmd``
-    ``seq`` int >= 0, ``sent`` float, ``wheels`` [4 float rad/s, FL FR BL BR] or nil,
-    ``twist`` [vx, vy, omega] (m/s, m/s, rad/s, base frame) or nil. At least one of
-    ``wheels``/``twist`` is given; when ``wheels`` is nil the plant maps ``twist``
-    through its own kinematics (the driver's ``setBaseVelocity``).
-``odometry``   plant -> controller, key ``snpid/<robot>/base/odometry``
-    ``seq``, ``sent`` (plant clock, when published), ``sampled`` (plant clock, when the
-    pose was taken), ``pose`` [x, y, theta], ``wheel_angles`` [4 rad],
-    ``wheel_velocities`` [4 rad/s], ``cmd_seq`` (last applied command, -1 before any),
-    ``cmd_sent`` (that command's ``sent``, echoed) and ``cmd_applied`` (plant clock when
-    it was applied), ``flags`` (bit field, see ``FLAG_*``).
-``step``       lockstep request, controller -> plant queryable ``snpid/<robot>/sim/step``
-    ``seq``, ``t`` (simulated time of the controller tick), ``until`` (simulated time to
-    advance to, normally ``t + period``), ``command`` (a wheel_cmd map or nil).
-``step_reply`` lockstep reply: ``seq``, ``t`` (new simulated time), ``odometry`` [maps
-    delivered to the controller at ``t``].
+Decoding is strict: anything that is not exactly a valid message of the expected
+type raises a subclass of :class:`MessageError` whose ``code`` the receiver
+counts (``counters[err.code] += 1``) and logs. Non-finite numbers never get past
+a decoder, so they cannot reach a wheel. Keys that are not in the table are
+ignored (a map holds at most 64).
+
+Identity (``SCHEMA_VERSION`` 2)
+-------------------------------
+Every plant process and every controller session has a random 64-bit id
+(:func:`snpid.protocol.keys.new_id`): an unsigned integer on the wire, 16 hex
+digits in liveliness keys. Commands and steps carry the sender's ``session``;
+odometry and step replies carry the ``plant`` that produced them and the
+session that is in charge of it (``owner``, nil when none). Sequence numbers
+are per session. See ``docs/plant.md`` for the ownership rules.
+
+Keys (``snpid.protocol.keys``): ``wheel_cmd`` on ``snpid/<robot>/base/wheel_cmd``
+(controller -> plant), ``odometry`` on ``snpid/<robot>/base/odometry`` (plant ->
+controller), ``step``/``step_reply`` through the lockstep queryable
+``snpid/<robot>/sim/step``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import msgpack
 
-SCHEMA_VERSION = 1
-# Largest payload a receiver accepts before even unpacking it. A step reply with
-# a few dozen odometry messages is ~10 kB; anything near this is an attack or a bug.
+SCHEMA_VERSION = 2
+# Largest payload a receiver accepts before even unpacking it, and msgpack's limits inside
+# one (an array, a map): anything near them is an attack or a bug.
 MAX_PAYLOAD_BYTES = 64 * 1024
+MAX_ARRAY_LEN = 256
+MAX_MAP_LEN = 64
+ID_LIMIT = 2**64  # ids are unsigned 64-bit
+SEQ_LIMIT = 2**63
 # Bits of Odometry.flags.
 FLAG_TIMEOUT = 1  # the command watchdog has stopped the wheels
 FLAG_LIMITED = 2  # the last applied command was clamped to the wheel limit
 FLAG_RESET = 4  # odometry was reset since the previous message
+FLAG_CONTESTED = 8  # a command or step from a session other than ``owner`` was refused since the previous message
 
 
 class MessageError(ValueError):
@@ -101,14 +107,19 @@ Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
 
 
+# ----------------------------------------------------------------------------- the messages
 @dataclass(frozen=True, slots=True)
 class WheelCommand:
-    """A base velocity command (youBot ``setJointData`` / ``setBaseVelocity``)."""
+    """A base velocity command (youBot ``setJointData`` / ``setBaseVelocity``).
+
+    ``session`` is stamped by the link that sends it (the control loop leaves it 0).
+    """
 
     seq: int
     sent: float
     wheels: Vec4 | None
     twist: Vec3 | None = None
+    session: int = 0
 
     def __post_init__(self) -> None:
         if self.wheels is None and self.twist is None:
@@ -129,6 +140,8 @@ class Odometry:
     cmd_sent: float | None = None
     cmd_applied: float | None = None
     flags: int = 0
+    plant: int = 0
+    owner: int | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,6 +152,7 @@ class StepRequest:
     t: float
     until: float
     command: WheelCommand | None
+    session: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -148,6 +162,238 @@ class StepReply:
     seq: int
     t: float
     odometry: tuple[Odometry, ...]
+    plant: int = 0
+    owner: int | None = None
+
+
+# ----------------------------------------------------------------------------- kinds of field
+class Integer:
+    """An integer in ``[lo, hi)`` (never a bool)."""
+
+    json_type = "integer"
+
+    def __init__(self, lo: int, hi: int) -> None:
+        self.lo, self.hi = lo, hi
+
+    def decode(self, value: Any, name: str) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise FieldError(f"field {name!r} must be an integer, got {type(value).__name__}")
+        if value < self.lo or value >= self.hi:
+            raise OutOfRange(f"field {name!r} = {value} outside [{self.lo}, {_power(self.hi)})")
+        return value
+
+    encode = None  # as it is
+
+
+class Number:
+    """A finite float (an integer is taken as its float)."""
+
+    json_type = "number"
+
+    def decode(self, value: Any, name: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise FieldError(f"field {name!r} must be a number, got {type(value).__name__}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise NonFiniteValue(f"field {name!r} is {value}")
+        return value
+
+    encode = None
+
+
+class Vector:
+    """Exactly ``n`` finite floats."""
+
+    json_type = "array"
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+
+    def decode(self, value: Any, name: str) -> tuple[float, ...]:
+        if not isinstance(value, (list, tuple)):
+            raise FieldError(f"field {name!r} must be an array, got {type(value).__name__}")
+        if len(value) != self.n:
+            raise FieldError(f"field {name!r} must have {self.n} elements, got {len(value)}")
+        out = []
+        for i, item in enumerate(value):
+            if isinstance(item, bool) or not isinstance(item, (int, float)):
+                raise FieldError(f"field {name}[{i}] must be a number, got {type(item).__name__}")
+            item = float(item)
+            if not math.isfinite(item):
+                raise NonFiniteValue(f"field {name}[{i}] is {item}")
+            out.append(item)
+        return tuple(out)
+
+    encode = None  # msgpack packs a tuple as an array
+
+
+class Nullable:
+    """``kind`` or nil."""
+
+    def __init__(self, kind: Any) -> None:
+        self.kind = kind
+        self.json_type = kind.json_type
+        if kind.encode is None:
+            self.encode = None
+
+    def decode(self, value: Any, name: str) -> Any:
+        return None if value is None else self.kind.decode(value, name)
+
+    def encode(self, value: Any) -> Any:  # type: ignore[no-redef]
+        return None if value is None else self.kind.encode(value)
+
+
+class Nested:
+    """Another message's map (with its own ``v`` and ``type``)."""
+
+    json_type = "object"
+
+    def __init__(self, spec: "MessageSpec") -> None:
+        self.spec = spec
+
+    def decode(self, value: Any, name: str) -> Any:
+        if not isinstance(value, dict):
+            raise FieldError(f"field {name!r} must be a {self.spec.type} map, got {type(value).__name__}")
+        return self.spec.from_map(value)
+
+    def encode(self, value: Any) -> Any:
+        return self.spec.to_map(value)
+
+
+class ArrayOf:
+    """An array of another message's maps (at most ``MAX_ARRAY_LEN``, msgpack's limit)."""
+
+    json_type = "array"
+
+    def __init__(self, spec: "MessageSpec") -> None:
+        self.spec = spec
+
+    def decode(self, value: Any, name: str) -> tuple[Any, ...]:
+        if not isinstance(value, list):
+            raise FieldError(f"field {name!r} must be an array, got {type(value).__name__}")
+        nested = Nested(self.spec)
+        return tuple(nested.decode(item, f"{name}[{i}]") for i, item in enumerate(value))
+
+    def encode(self, value: Any) -> Any:
+        return [self.spec.to_map(item) for item in value]
+
+
+def _power(n: int) -> str:
+    return {SEQ_LIMIT: "2^63", ID_LIMIT: "2^64"}.get(n, str(n))
+
+
+SEQ = Integer(0, SEQ_LIMIT)
+ID = Integer(0, ID_LIMIT)
+TIME = Number()
+
+
+@dataclass(frozen=True, slots=True)
+class Field:
+    """One row of a message table: the key, what values it takes, what it means."""
+
+    name: str
+    kind: Any
+    doc: str
+
+
+class MessageSpec:
+    """A message type: its tag, its class, its fields (the table) and a check across fields."""
+
+    def __init__(self, type: str, cls: type, fields: tuple[Field, ...], check: Callable[[Any], None] | None = None) -> None:
+        self.type, self.cls, self.fields, self.check = type, cls, fields, check
+        self._encoders = tuple((f.name, f.kind.encode) for f in fields)
+        # decoded values go straight to their place in the class's (positional) signature
+        order = [f.name for f in dataclasses.fields(cls)]
+        self._decoders = tuple((order.index(f.name), f.name, f.kind.decode) for f in fields)
+
+    def to_map(self, message: Any) -> dict[str, Any]:
+        body: dict[str, Any] = {"v": SCHEMA_VERSION, "type": self.type}
+        for name, enc in self._encoders:
+            value = getattr(message, name)
+            body[name] = value if enc is None else enc(value)
+        return body
+
+    def from_map(self, obj: dict[str, Any]) -> Any:
+        _check_header(obj, self.type)
+        values: list[Any] = [None] * len(self._decoders)
+        for i, name, dec in self._decoders:
+            try:
+                value = obj[name]
+            except KeyError:
+                raise FieldError(f"missing field {name!r}") from None
+            values[i] = dec(value, name)
+        message = self.cls(*values)  # WheelCommand's own check: wheels or twist (a FieldError)
+        if self.check is not None:
+            self.check(message)
+        return message
+
+
+def _step_rules(step: StepRequest) -> None:
+    if step.until < step.t:
+        raise OutOfRange(f"step 'until' = {step.until} is before 't' = {step.t}")
+    if step.command is not None and step.command.session != step.session:
+        raise FieldError(f"step session {step.session:016x} carries a command of session {step.command.session:016x}")
+
+
+# The tables. Times are seconds: the sender's time.monotonic() in real time, simulated time in lockstep.
+WHEEL_CMD = MessageSpec(
+    "wheel_cmd",
+    WheelCommand,
+    (
+        Field("seq", SEQ, "the command's number; increases within a session"),
+        Field("session", ID, "the sending controller session (its token: snpid/<robot>/alive/controller/<16 hex>)"),
+        Field("sent", TIME, "when the controller sent it"),
+        Field("wheels", Nullable(Vector(4)), "wheel speeds FL, FR, BL, BR, rad/s; nil: use twist"),
+        Field("twist", Nullable(Vector(3)), "vx, vy (m/s), omega (rad/s), base frame, mapped by the plant's kinematics; used when wheels is nil"),
+    ),
+)  # at least one of wheels and twist: WheelCommand checks it
+
+ODOMETRY = MessageSpec(
+    "odometry",
+    Odometry,
+    (
+        Field("seq", SEQ, "the sample's number (lost samples included, so a gap shows loss)"),
+        Field("plant", ID, "the plant process that took it (its token: snpid/<robot>/alive/plant/<16 hex>)"),
+        Field("owner", Nullable(ID), "the controller session in charge when it was taken; nil: none"),
+        Field("sent", TIME, "when the plant published (real time) or delivered (lockstep) it"),
+        Field("sampled", TIME, "when the pose was taken (plant clock)"),
+        Field("pose", Vector(3), "x, y (m), theta (rad), from the wheel odometry"),
+        Field("wheel_angles", Vector(4), "rad, FL, FR, BL, BR"),
+        Field("wheel_velocities", Vector(4), "rad/s"),
+        Field("cmd_seq", Integer(-1, SEQ_LIMIT), "the owner's last applied command (-1: none since it took charge)"),
+        Field("cmd_sent", Nullable(TIME), "that command's sent, echoed"),
+        Field("cmd_applied", Nullable(TIME), "plant clock when it was applied"),
+        Field("flags", Integer(0, SEQ_LIMIT), "FLAG_* bits: 1 timeout, 2 limited, 4 reset, 8 contested"),
+    ),
+)
+
+STEP = MessageSpec(
+    "step",
+    StepRequest,
+    (
+        Field("seq", SEQ, "the step's number; increases within a session (0 first)"),
+        Field("session", ID, "the stepping controller session"),
+        Field("t", TIME, "simulated time of the controller tick; must equal the plant's time"),
+        Field("until", TIME, "simulated time to advance to (>= t), normally t + period"),
+        Field("command", Nullable(Nested(WHEEL_CMD)), "the tick's command (of the same session), or nil"),
+    ),
+    _step_rules,
+)
+
+STEP_REPLY = MessageSpec(
+    "step_reply",
+    StepReply,
+    (
+        Field("seq", SEQ, "the step answered"),
+        Field("plant", ID, "the plant that answered"),
+        Field("owner", Nullable(ID), "the session in charge after the step"),
+        Field("t", TIME, "the plant's new simulated time"),
+        Field("odometry", ArrayOf(ODOMETRY), "odometry delivered to the controller by t, in delivery order"),
+    ),
+)
+
+MESSAGES: dict[str, MessageSpec] = {s.type: s for s in (WHEEL_CMD, ODOMETRY, STEP, STEP_REPLY)}
+_BY_CLASS = {s.cls: s for s in MESSAGES.values()}
 
 
 # ----------------------------------------------------------------------------- encoding
@@ -164,54 +410,12 @@ def _pack(obj: Any) -> bytes:
     return packer.pack(obj)
 
 
-def _cmd_map(cmd: WheelCommand) -> dict[str, Any]:
-    return {
-        "v": SCHEMA_VERSION,
-        "type": "wheel_cmd",
-        "seq": cmd.seq,
-        "sent": cmd.sent,
-        "wheels": None if cmd.wheels is None else list(cmd.wheels),
-        "twist": None if cmd.twist is None else list(cmd.twist),
-    }
-
-
-def _odom_map(o: Odometry) -> dict[str, Any]:
-    return {
-        "v": SCHEMA_VERSION,
-        "type": "odometry",
-        "seq": o.seq,
-        "sent": o.sent,
-        "sampled": o.sampled,
-        "pose": list(o.pose),
-        "wheel_angles": list(o.wheel_angles),
-        "wheel_velocities": list(o.wheel_velocities),
-        "cmd_seq": o.cmd_seq,
-        "cmd_sent": o.cmd_sent,
-        "cmd_applied": o.cmd_applied,
-        "flags": o.flags,
-    }
-
-
 def encode(msg: WheelCommand | Odometry | StepRequest | StepReply) -> bytes:
     """Encode a message to msgpack bytes (floats as float64, so decoding is exact)."""
-    if isinstance(msg, WheelCommand):
-        body = _cmd_map(msg)
-    elif isinstance(msg, Odometry):
-        body = _odom_map(msg)
-    elif isinstance(msg, StepRequest):
-        body = {
-            "v": SCHEMA_VERSION,
-            "type": "step",
-            "seq": msg.seq,
-            "t": msg.t,
-            "until": msg.until,
-            "command": None if msg.command is None else _cmd_map(msg.command),
-        }
-    elif isinstance(msg, StepReply):
-        body = {"v": SCHEMA_VERSION, "type": "step_reply", "seq": msg.seq, "t": msg.t, "odometry": [_odom_map(o) for o in msg.odometry]}
-    else:  # pragma: no cover - programming error
+    spec = _BY_CLASS.get(type(msg))
+    if spec is None:  # pragma: no cover - programming error
         raise TypeError(f"not a snpid message: {type(msg).__name__}")
-    return _pack(body)
+    return _pack(spec.to_map(msg))
 
 
 # ----------------------------------------------------------------------------- decoding
@@ -225,8 +429,8 @@ def _unpack(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
             bytes(payload),
             raw=False,
             strict_map_key=True,
-            max_array_len=256,
-            max_map_len=64,
+            max_array_len=MAX_ARRAY_LEN,
+            max_map_len=MAX_MAP_LEN,
             max_str_len=1024,
             max_bin_len=1024,
             max_ext_len=0,
@@ -254,114 +458,24 @@ def _check_header(obj: dict[str, Any], expected: str) -> None:
         raise WrongMessageType(f"message type {kind!r}, expected {expected!r}")
 
 
-def _float(obj: dict[str, Any], name: str, *, optional: bool = False) -> float | None:
-    if name not in obj:
-        if optional:
-            return None
-        raise FieldError(f"missing field {name!r}")
-    value = obj[name]
-    if value is None and optional:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise FieldError(f"field {name!r} must be a number, got {type(value).__name__}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise NonFiniteValue(f"field {name!r} is {value}")
-    return value
-
-
-def _int(obj: dict[str, Any], name: str, *, minimum: int = 0, default: int | None = None) -> int:
-    if name not in obj:
-        if default is not None:
-            return default
-        raise FieldError(f"missing field {name!r}")
-    value = obj[name]
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise FieldError(f"field {name!r} must be an integer, got {type(value).__name__}")
-    if value < minimum or value >= 2**63:
-        raise OutOfRange(f"field {name!r} = {value} outside [{minimum}, 2^63)")
-    return value
-
-
-def _vector(obj: dict[str, Any], name: str, n: int, *, optional: bool = False) -> tuple[float, ...] | None:
-    if name not in obj or obj[name] is None:
-        if optional:
-            return None
-        raise FieldError(f"missing field {name!r}")
-    value = obj[name]
-    if not isinstance(value, (list, tuple)):
-        raise FieldError(f"field {name!r} must be an array, got {type(value).__name__}")
-    if len(value) != n:
-        raise FieldError(f"field {name!r} must have {n} elements, got {len(value)}")
-    out = []
-    for i, item in enumerate(value):
-        if isinstance(item, bool) or not isinstance(item, (int, float)):
-            raise FieldError(f"field {name}[{i}] must be a number, got {type(item).__name__}")
-        item = float(item)
-        if not math.isfinite(item):
-            raise NonFiniteValue(f"field {name}[{i}] is {item}")
-        out.append(item)
-    return tuple(out)
-
-
-def _cmd_from_map(obj: Any) -> WheelCommand:
-    if not isinstance(obj, dict):
-        raise FieldError("command must be a map")
-    _check_header(obj, "wheel_cmd")
-    wheels = _vector(obj, "wheels", 4, optional=True)
-    twist = _vector(obj, "twist", 3, optional=True)
-    if wheels is None and twist is None:
-        raise FieldError("wheel_cmd needs 'wheels' or 'twist'")
-    return WheelCommand(seq=_int(obj, "seq"), sent=_float(obj, "sent"), wheels=wheels, twist=twist)  # type: ignore[arg-type]
-
-
-def _odom_from_map(obj: Any) -> Odometry:
-    if not isinstance(obj, dict):
-        raise FieldError("odometry must be a map")
-    _check_header(obj, "odometry")
-    return Odometry(
-        seq=_int(obj, "seq"),
-        sent=_float(obj, "sent"),  # type: ignore[arg-type]
-        sampled=_float(obj, "sampled"),  # type: ignore[arg-type]
-        pose=_vector(obj, "pose", 3),  # type: ignore[arg-type]
-        wheel_angles=_vector(obj, "wheel_angles", 4),  # type: ignore[arg-type]
-        wheel_velocities=_vector(obj, "wheel_velocities", 4),  # type: ignore[arg-type]
-        cmd_seq=_int(obj, "cmd_seq", minimum=-1, default=-1),
-        cmd_sent=_float(obj, "cmd_sent", optional=True),
-        cmd_applied=_float(obj, "cmd_applied", optional=True),
-        flags=_int(obj, "flags", default=0),
-    )
-
-
 def decode_wheel_cmd(payload: bytes) -> WheelCommand:
     """Decode a ``wheel_cmd`` payload or raise a :class:`MessageError`."""
-    return _cmd_from_map(_unpack(payload))
+    return WHEEL_CMD.from_map(_unpack(payload))
 
 
 def decode_odometry(payload: bytes) -> Odometry:
     """Decode an ``odometry`` payload or raise a :class:`MessageError`."""
-    return _odom_from_map(_unpack(payload))
+    return ODOMETRY.from_map(_unpack(payload))
 
 
 def decode_step_request(payload: bytes) -> StepRequest:
     """Decode a lockstep ``step`` request or raise a :class:`MessageError`."""
-    obj = _unpack(payload)
-    _check_header(obj, "step")
-    command = obj.get("command")
-    t, until = _float(obj, "t"), _float(obj, "until")
-    if until < t:  # type: ignore[operator]
-        raise OutOfRange(f"step 'until' = {until} is before 't' = {t}")
-    return StepRequest(seq=_int(obj, "seq"), t=t, until=until, command=None if command is None else _cmd_from_map(command))  # type: ignore[arg-type]
+    return STEP.from_map(_unpack(payload))
 
 
 def decode_step_reply(payload: bytes) -> StepReply:
     """Decode a lockstep ``step_reply`` or raise a :class:`MessageError`."""
-    obj = _unpack(payload)
-    _check_header(obj, "step_reply")
-    odometry = obj.get("odometry")
-    if not isinstance(odometry, list):
-        raise FieldError("step_reply 'odometry' must be an array")
-    return StepReply(seq=_int(obj, "seq"), t=_float(obj, "t"), odometry=tuple(_odom_from_map(o) for o in odometry))  # type: ignore[arg-type]
+    return STEP_REPLY.from_map(_unpack(payload))
 
 
 def encode_map(obj: dict[str, Any]) -> bytes:
@@ -374,3 +488,30 @@ def decode_map(payload: bytes, expected_type: str) -> dict[str, Any]:
     obj = _unpack(payload)
     _check_header(obj, expected_type)
     return obj
+
+
+# ----------------------------------------------------------------------------- what a step reply holds
+def _largest_odometry() -> Odometry:
+    big, n = float(-1e300), SEQ_LIMIT - 1
+    return Odometry(n, big, big, (big,) * 3, (big,) * 4, (big,) * 4, n, big, big, n, ID_LIMIT - 1, ID_LIMIT - 1)
+
+
+def _reply_bytes(k: int) -> int:
+    return len(encode(StepReply(SEQ_LIMIT - 1, -1e300, (_largest_odometry(),) * k, ID_LIMIT - 1, ID_LIMIT - 1)))
+
+
+# The most odometry messages one step reply can carry and still decode (the payload limit and
+# msgpack's array limit, with every field at its widest encoding), and so the longest simulated
+# span one lockstep step may cover at a given odometry rate (see max_step_span).
+MAX_REPLY_ODOMETRY = min(MAX_ARRAY_LEN, (MAX_PAYLOAD_BYTES - _reply_bytes(0)) // (_reply_bytes(1) - _reply_bytes(0)))
+
+
+def max_step_span(odom_period: float) -> float:
+    """The longest simulated span (s) one lockstep step may cover at odometry period ``odom_period``.
+
+    A span ``S`` takes at most ``floor(S / period) + 1`` samples, each possibly delivered twice
+    (the impairment's ``duplicate``): the reply must hold twice that. Samples held back by an
+    earlier delay and delivered in the same step can still overflow it (a reply the plant
+    then refuses with ``reply_overflow``, never one the decoder rejects).
+    """
+    return (MAX_REPLY_ODOMETRY // 2 - 1) * odom_period

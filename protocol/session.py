@@ -43,16 +43,21 @@ class SessionConfig:
         Endpoints to connect to.
     config_file : Path or None
         A Zenoh JSON5 configuration that replaces the default entirely.
+    adminspace : bool
+        Open Zenoh's admin space, read-only: the one place Zenoh 1.10's Python API tells the
+        port a listener on port 0 was given (:func:`bound_endpoints`). A plant on ``--port 0``
+        needs it; on loopback it shows nothing a local process could not see anyway.
     """
 
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
     config_file: Path | None = None
+    adminspace: bool = False
 
     @classmethod
     def plant(cls, port: int, host: str = LOOPBACK, config_file: Path | None = None) -> "SessionConfig":
-        """The plant's default: listen on ``tcp/host:port``."""
-        return cls(listen=(endpoint(port, host),), config_file=config_file)
+        """The plant's default: listen on ``tcp/host:port`` (port 0: any free one, see :func:`bound_endpoints`)."""
+        return cls(listen=(endpoint(port, host, listen=True),), config_file=config_file, adminspace=port == 0)
 
     @classmethod
     def client(cls, port: int, host: str = LOOPBACK, listen_port: int | None = None, config_file: Path | None = None) -> "SessionConfig":
@@ -83,14 +88,33 @@ class SessionConfig:
         # a client started before the plant never connected). open() still
         # returns in ~0.5 s without the peer; start-up is gated on liveliness.
         conf.insert_json5("connect/exit_on_failure", "false")
+        if self.adminspace:
+            conf.insert_json5("adminspace", json.dumps({"enabled": True, "permissions": {"read": True, "write": False}}))
         return conf
 
 
-def endpoint(port: int, host: str = LOOPBACK) -> str:
-    """``tcp/host:port``, validating the port."""
-    if not isinstance(port, int) or not (0 < port < 65536):
-        raise ValueError(f"invalid port {port!r}: must be 1-65535")
+def endpoint(port: int, host: str = LOOPBACK, *, listen: bool = False) -> str:
+    """``tcp/host:port``, validating the port (0, any free one, only to ``listen`` on)."""
+    if not isinstance(port, int) or isinstance(port, bool) or not ((0 if listen else 1) <= port < 65536):
+        raise ValueError(f"invalid port {port!r}: must be {'0 (any) or ' if listen else ''}1-65535")
     return f"tcp/{host}:{port}"
+
+
+def bound_endpoints(session: "zenoh.Session", timeout: float = 2.0) -> list[str]:
+    """The endpoints ``session`` really listens on (a port 0 resolved), from its own admin space.
+
+    Needs the session opened with ``SessionConfig(adminspace=True)``; [] if the admin space
+    does not answer.
+    """
+    zid = str(session.info.zid())
+    for reply in session.get(f"@/{zid}/**", timeout=timeout):
+        if reply.ok is None or not str(reply.ok.key_expr).endswith(f"{zid}/peer") and not str(reply.ok.key_expr).endswith(f"{zid}/router"):
+            continue
+        try:
+            return [str(loc) for loc in json.loads(reply.ok.payload.to_bytes()).get("locators", [])]
+        except (ValueError, AttributeError):
+            return []
+    return []
 
 
 def free_port(host: str = LOOPBACK) -> int:

@@ -4,12 +4,16 @@ As ros2_control's controller manager drives its hardware interfaces' ``read()`` 
 around the controllers' ``update()``, :func:`drive` runs every control tick the same way::
 
     for tick in schedule:                        # the clock: simulated time or absolute deadlines
-        odometry, received = link.read(tick.now) # odometry delivered since the last tick, and when each came
+        odometry, received = link.read(tick.now, tick.behind)  # odometry delivered since the last tick, and when each came
         cmd, record = loop.tick(tick.now, odometry, received, lateness=tick.lateness)  # the pure tick
         link.write(cmd, tick.until)              # the command out; a lockstep plant advances to `until`
 
 A :class:`PlantLink` is everything the loop knows of the plant: it owns the transport, the
-decoding and its counters, and the plant's liveness (``read``/``write`` raise :class:`PlantLost`).
+decoding and its counters, the identities on the wire (which plant, which controller session
+is in charge) and the plant's liveness: ``read``/``write`` raise a :class:`RunFailure`
+(:class:`PlantLost`, :class:`WrongPlant`, :class:`NotInCharge`). ``read`` is told how far
+behind its deadline the tick woke, so a link can tell a controller that stalled itself from a
+plant that fell silent.
 Three implementations exist:
 
 * :class:`LockstepLink` over a ``step`` function: in process
@@ -37,11 +41,23 @@ StepFn = Callable[[StepRequest], StepReply]
 Received = tuple[Sequence[Odometry], Sequence[float]]
 
 
-class PlantLost(RuntimeError):
+class RunFailure(RuntimeError):
+    """The run cannot go on: ``str()`` is the one-line reason."""
+
+
+class PlantLost(RunFailure):
     """The plant went away (its liveliness token dropped, it fell silent, or it stopped answering)."""
 
 
-class StartupTimeout(RuntimeError):
+class WrongPlant(RunFailure):
+    """Another plant answers for the robot (two plants for one robot id, or not this run's plant)."""
+
+
+class NotInCharge(RunFailure):
+    """Another controller session is in charge of the plant: this one's commands are refused."""
+
+
+class StartupTimeout(RunFailure):
     """The plant did not show up in time."""
 
 
@@ -51,8 +67,11 @@ class PlantLink(Protocol):
     def start(self, t0: float) -> None:
         """The run begins at clock time ``t0`` (a lockstep plant samples its first odometry)."""
 
-    def read(self, now: float) -> Received:
-        """The odometry delivered since the last read and its receive times; raises PlantLost."""
+    def read(self, now: float, behind: float = 0.0) -> Received:
+        """The odometry delivered since the last read and its receive times; raises a RunFailure.
+
+        ``behind``: how late after its (first missed) deadline this tick woke, s.
+        """
 
     def write(self, command: WheelCommand, until: float) -> None:
         """Send the tick's command; ``until`` is when the next tick is due. Raises PlantLost."""
@@ -65,24 +84,27 @@ class LockstepLink:
     deliverable at ``t0``; every ``write`` sends the tick's command with ``until`` = the next
     tick's time and keeps the odometry of the reply for the next ``read``. An odometry message's
     receive time is its delivery time (``sent``): there is no transport in simulated time.
+    Steps and commands carry ``session`` (this controller session's id).
     """
 
-    def __init__(self, step: StepFn) -> None:
+    def __init__(self, step: StepFn, session: int = 0) -> None:
         self._step = step
+        self.session = session
         self._seq = 0
         self._delivered: tuple[Odometry, ...] = ()
 
     def start(self, t0: float = 0.0) -> None:
         self._seq = 0
-        self._delivered = self._step(StepRequest(seq=0, t=t0, until=t0, command=None)).odometry
+        self._delivered = self._step(StepRequest(seq=0, t=t0, until=t0, command=None, session=self.session)).odometry
 
-    def read(self, now: float) -> Received:
+    def read(self, now: float, behind: float = 0.0) -> Received:
         delivered, self._delivered = self._delivered, ()
         return delivered, [o.sent for o in delivered]
 
     def write(self, command: WheelCommand, until: float) -> None:
         self._seq += 1
-        self._delivered = self._step(StepRequest(seq=self._seq, t=command.sent, until=until, command=command)).odometry
+        command = WheelCommand(command.seq, command.sent, command.wheels, command.twist, self.session)
+        self._delivered = self._step(StepRequest(seq=self._seq, t=command.sent, until=until, command=command, session=self.session)).odometry
 
 
 def drive(
@@ -96,7 +118,7 @@ def drive(
     """Run ``loop`` against ``link`` on ``schedule``; return the number of ticks done.
 
     ``on_tick`` gets every tick's record after the command is out (also when ``write`` failed:
-    the tick happened). ``should_stop`` is asked before each tick. PlantLost propagates.
+    the tick happened). ``should_stop`` is asked before each tick. A RunFailure propagates.
     """
     ticks = iter(schedule)
     read, update, write = link.read, loop.tick, link.write
@@ -107,7 +129,7 @@ def drive(
             break
         if done == 0:
             link.start(tick.now)
-        odometry, received = read(tick.now)
+        odometry, received = read(tick.now, tick.behind)
         cmd, record = update(tick.now, odometry, received, lateness=tick.lateness, wall=tick.wall)
         try:
             write(cmd, tick.until)

@@ -30,8 +30,10 @@ class Tick(NamedTuple):
     ``k``: the tick's index (a deadline's, in real time); ``now``: the clock reading the loop
     uses (simulated ``k * period``, or the monotonic wake-up); ``until``: when the next tick is
     due (what a lockstep plant advances to); ``lateness``: wake-up minus deadline, s, and
-    ``wall``: the monotonic wake-up (real time only). A named tuple: one is made per tick, and
-    a frozen dataclass costs about four times as much to build.
+    ``wall``: the monotonic wake-up (real time only); ``behind``: wake-up minus the first
+    deadline this tick stands for, s (``lateness`` plus the deadlines skipped after a stall:
+    how long the controller itself was away). A named tuple: one is made per tick, and a
+    frozen dataclass costs about four times as much to build.
     """
 
     k: int
@@ -39,6 +41,7 @@ class Tick(NamedTuple):
     until: float
     lateness: float | None = None
     wall: float | None = None
+    behind: float = 0.0
 
 
 def _check_period(period: float) -> None:
@@ -97,6 +100,7 @@ class DeadlineScheduler:
         self.start = clock() if start is None else start
         self.k = 0
         self.missed = 0
+        self.behind = 0.0
         self.lateness: list[float] = []
 
     def deadline(self, k: int | None = None) -> float:
@@ -117,6 +121,7 @@ class DeadlineScheduler:
             while now < deadline:
                 now = self.clock()
         late = now - deadline
+        self.behind = late
         if late > self.period:
             skipped = int(late // self.period)
             self.missed += skipped
@@ -134,7 +139,7 @@ class DeadlineScheduler:
             k, deadline, now = self.wait()
             if k >= steps:  # a stall skipped past the end
                 return
-            yield Tick(k, now, self.deadline(), self.lateness[-1], now)
+            yield Tick(k, now, self.deadline(), self.lateness[-1], now, self.behind)
 
     def time_left(self) -> float:
         """Seconds until the next deadline (negative if already late)."""

@@ -39,8 +39,8 @@ class Recording:
     def start(self, t0: float) -> None:
         self.calls.append(("start", t0))
 
-    def read(self, now: float) -> tuple[list[Odometry], list[float]]:
-        self.calls.append(("read", now))
+    def read(self, now: float, behind: float = 0.0) -> tuple[list[Odometry], list[float]]:
+        self.calls.append(("read", now) if behind == 0.0 else ("read", now, behind))
         k = sum(1 for c in self.calls if c[0] == "read") - 1
         return [odom(k, now)], [now + 0.001]
 
@@ -52,14 +52,14 @@ class Recording:
 
 def test_the_cycle_is_read_update_write_with_the_schedules_times() -> None:
     link = Recording()
-    ticks = [Tick(0, 10.0, 10.05, 0.0002, 10.0), Tick(1, 10.05, 10.10, 0.0001, 10.05), Tick(3, 10.15, 10.20, 0.0003, 10.15)]
+    ticks = [Tick(0, 10.0, 10.05, 0.0002, 10.0), Tick(1, 10.05, 10.10, 0.0001, 10.05), Tick(3, 10.15, 10.20, 0.0003, 10.15, 0.0503)]
     records = []
     assert drive(make_loop(), link, ticks, on_tick=records.append) == 3
     assert link.calls == [
         ("start", 10.0),
         ("read", 10.0), ("write", 0, 10.0, 10.05),
         ("read", 10.05), ("write", 1, 10.05, 10.10),
-        ("read", 10.15), ("write", 2, 10.15, 10.20),
+        ("read", 10.15, 0.0503), ("write", 2, 10.15, 10.20),  # a tick after a skipped deadline: how far behind it woke
     ]
     # the schedule's lateness and wake-up and the link's receive times are in the records as the loop made them
     assert [r.lateness for r in records] == [0.0002, 0.0001, 0.0003]

@@ -117,7 +117,7 @@ def test_predictor_is_identity_without_delay_and_recovers_the_true_pose_with_del
         t = k * 0.05
         cmd, rec = loop.tick(t, odoms)
         predicted.append((t + 0.1, loop._predict(loop.last_odom, t)))
-        reply = plant.lockstep_step(StepRequest(k + 1, t, t + 0.05, cmd))
+        reply = plant.lockstep_step(StepRequest(k + 1, t, (k + 1) * 0.05, cmd))  # t is the plant time: the previous until
         odoms = reply.odometry
         actual[round(t + 0.05, 6)] = plant.true_pose
     errs = [np.subtract(p, actual[round(tp, 6)]) for tp, p in predicted[5:] if round(tp, 6) in actual]

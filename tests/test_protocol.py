@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from snpid.protocol import messages as m
-from snpid.protocol.keys import Keys, check_robot_id
+from snpid.protocol.keys import Keys, check_robot_id, id_of_key, id_text, new_id, parse_id
 from snpid.protocol.robot import PRESETS, Geometry, MecanumKinematics, geometry, integrate_twist, wrap_angle
 
 finite = st.floats(min_value=-1e3, max_value=1e3, allow_nan=False, allow_infinity=False)
@@ -102,36 +102,85 @@ def test_keys_are_namespaced_and_robot_ids_checked() -> None:
     k = Keys("bot-1")
     assert k.wheel_cmd == "snpid/bot-1/base/wheel_cmd"
     assert k.odometry == "snpid/bot-1/base/odometry"
-    assert k.alive_plant == "snpid/bot-1/alive/plant"
+    # one token per plant process and per controller session: Zenoh merges tokens declared on one key
+    assert k.alive_plant(0xC0FFEE) == "snpid/bot-1/alive/plant/0000000000c0ffee"
+    assert k.alive_controller(2**64 - 1) == "snpid/bot-1/alive/controller/ffffffffffffffff"
+    assert k.alive_plants == "snpid/bot-1/alive/plant/*" and k.alive_controllers == "snpid/bot-1/alive/controller/*"
     for bad in ("", "a/b", "*", "x" * 65, "sp ace"):
         with pytest.raises(ValueError, match="invalid robot id"):
             check_robot_id(bad)
+
+
+def test_ids_are_64_bit_and_read_back_from_their_text_and_keys() -> None:
+    ids = {new_id() for _ in range(1000)}
+    assert len(ids) == 1000 and all(0 <= i < 2**64 for i in ids)
+    for i in (0, 1, 0xC0FFEE, 2**64 - 1, *list(ids)[:20]):
+        assert len(id_text(i)) == 16 and parse_id(id_text(i)) == i and id_of_key(Keys().alive_plant(i)) == i
+    assert parse_id("00C0FFEE00C0FFEE") == 0x00C0FFEE00C0FFEE
+    assert id_of_key("snpid/youbot/alive/plant") is None and id_of_key("snpid/youbot/alive/plant/xyz") is None
+    for bad in ("", "123", "g" * 16, "0" * 17, "-000000000000001"):
+        with pytest.raises(ValueError, match="invalid id"):
+            parse_id(bad)
 
 
 # --------------------------------------------------------------------------- messages
 vec = lambda n: st.tuples(*([finite] * n))  # noqa: E731
 
 
+ids = st.integers(0, 2**64 - 1)
+
+
 @SETTINGS
-@given(seq=st.integers(0, 2**62), sent=finite, wheels=vec(4), twist=st.none() | vec(3))
-def test_wheel_cmd_round_trip_is_exact(seq, sent, wheels, twist) -> None:
-    cmd = m.WheelCommand(seq=seq, sent=sent, wheels=wheels, twist=twist)
+@given(seq=st.integers(0, 2**63 - 1), sent=finite, wheels=vec(4), twist=st.none() | vec(3), session=ids)
+def test_wheel_cmd_round_trip_is_exact(seq, sent, wheels, twist, session) -> None:
+    cmd = m.WheelCommand(seq=seq, sent=sent, wheels=wheels, twist=twist, session=session)
     assert m.decode_wheel_cmd(m.encode(cmd)) == cmd
 
 
 @SETTINGS
-@given(seq=st.integers(0, 2**62), t=finite, pose=vec(3), ang=vec(4), vel=vec(4), cmd_seq=st.integers(-1, 1000), flags=st.integers(0, 7))
-def test_odometry_and_step_reply_round_trip(seq, t, pose, ang, vel, cmd_seq, flags) -> None:
-    o = m.Odometry(seq=seq, sent=t, sampled=t, pose=pose, wheel_angles=ang, wheel_velocities=vel, cmd_seq=cmd_seq, cmd_sent=None if cmd_seq < 0 else t, cmd_applied=None if cmd_seq < 0 else t, flags=flags)
+@given(seq=st.integers(0, 2**62), t=finite, pose=vec(3), ang=vec(4), vel=vec(4), cmd_seq=st.integers(-1, 1000), flags=st.integers(0, 15), plant=ids, owner=st.none() | ids)
+def test_odometry_and_step_reply_round_trip(seq, t, pose, ang, vel, cmd_seq, flags, plant, owner) -> None:
+    o = m.Odometry(seq=seq, sent=t, sampled=t, pose=pose, wheel_angles=ang, wheel_velocities=vel, cmd_seq=cmd_seq, cmd_sent=None if cmd_seq < 0 else t, cmd_applied=None if cmd_seq < 0 else t, flags=flags, plant=plant, owner=owner)
     assert m.decode_odometry(m.encode(o)) == o
-    reply = m.StepReply(seq=seq, t=t, odometry=(o, o))
+    reply = m.StepReply(seq=seq, t=t, odometry=(o, o), plant=plant, owner=owner)
     assert m.decode_step_reply(m.encode(reply)) == reply
-    req = m.StepRequest(seq=seq, t=t, until=t + 0.05, command=m.WheelCommand(seq, t, (1.0, 2.0, 3.0, 4.0)))
+    session = owner or 0
+    req = m.StepRequest(seq=seq, t=t, until=t + 0.05, command=m.WheelCommand(seq, t, (1.0, 2.0, 3.0, 4.0), session=session), session=session)
     assert m.decode_step_request(m.encode(req)) == req
 
 
+def test_the_tables_are_the_messages() -> None:
+    """Every field of every message class is one row of its table and nothing else is."""
+    import dataclasses
+
+    for spec in m.MESSAGES.values():
+        assert [f.name for f in spec.fields] and {f.name for f in spec.fields} == {f.name for f in dataclasses.fields(spec.cls)}, spec.type
+        assert all(f.doc for f in spec.fields)
+    assert m.SCHEMA_VERSION == 2
+
+
+def test_a_step_carries_only_its_own_sessions_command() -> None:
+    bad = m.STEP.to_map(m.StepRequest(1, 0.0, 0.05, m.WheelCommand(0, 0.0, (0.0,) * 4, session=2), session=1))
+    with pytest.raises(m.FieldError, match="carries a command of session"):
+        m.decode_step_request(msgpack.packb(bad))
+
+
+def test_the_largest_step_reply_the_plant_may_send_decodes_and_one_more_message_does_not() -> None:
+    """MAX_REPLY_ODOMETRY is derived from the payload and array limits with every field at its widest."""
+    o = m._largest_odometry()
+    reply = m.StepReply(2**63 - 1, -1e300, (o,) * m.MAX_REPLY_ODOMETRY, 2**64 - 1, 2**64 - 1)
+    payload = m.encode(reply)
+    assert len(payload) <= m.MAX_PAYLOAD_BYTES and m.decode_step_reply(payload) == reply
+    with pytest.raises(m.OversizedMessage):
+        m.decode_step_reply(m.encode(m.StepReply(2**63 - 1, -1e300, (o,) * (m.MAX_REPLY_ODOMETRY + 1), 2**64 - 1, 2**64 - 1)))
+    # a step of max_step_span takes at most MAX_REPLY_ODOMETRY // 2 samples (each may be duplicated)
+    for period in (1e-3, 0.05, 1.0):
+        span = m.max_step_span(period)
+        assert 2 * (math.floor(span / period + 1e-9) + 1) <= m.MAX_REPLY_ODOMETRY
+
+
 def _cmd_map(**over):
-    base = {"v": 1, "type": "wheel_cmd", "seq": 3, "sent": 1.5, "wheels": [1.0, 2.0, 3.0, 4.0], "twist": None}
+    base = {"v": 2, "type": "wheel_cmd", "seq": 3, "session": 9, "sent": 1.5, "wheels": [1.0, 2.0, 3.0, 4.0], "twist": None}
     base.update(over)
     return msgpack.packb({k: v for k, v in base.items() if v is not ...}, use_bin_type=True)
 
@@ -144,7 +193,12 @@ def _cmd_map(**over):
         (msgpack.packb([1, 2, 3]), "malformed"),
         (_cmd_map()[:-3], "malformed"),
         (_cmd_map() + b"\x00", "malformed"),
-        (_cmd_map(v=2), "version"),
+        (_cmd_map(v=1), "version"),
+        (_cmd_map(v=3), "version"),
+        (_cmd_map(session=...), "field"),
+        (_cmd_map(session=-1), "out_of_range"),
+        (_cmd_map(session="me"), "field"),
+        (_cmd_map(seq=2**63), "out_of_range"),
         (_cmd_map(v=True), "version"),
         (_cmd_map(v=...), "version"),
         (_cmd_map(type="odometry"), "wrong_type"),
@@ -188,12 +242,12 @@ json_like = st.recursive(
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.dictionaries(st.sampled_from(["v", "type", "seq", "sent", "wheels", "twist", "sampled", "pose", "wheel_angles", "wheel_velocities", "cmd_seq", "flags", "t", "until", "command", "odometry"]), json_like, max_size=12))
+@given(st.dictionaries(st.sampled_from(["v", "type", "seq", "session", "plant", "owner", "sent", "wheels", "twist", "sampled", "pose", "wheel_angles", "wheel_velocities", "cmd_seq", "cmd_sent", "cmd_applied", "flags", "t", "until", "command", "odometry"]), json_like, max_size=16))
 def test_structured_garbage_is_rejected_or_valid_and_finite(obj) -> None:
     """Maps with the right field names and arbitrary values: a decoder either rejects them or returns only finite numbers."""
     obj = {**obj}
     if obj.get("v") is None:
-        obj["v"] = 1
+        obj["v"] = m.SCHEMA_VERSION
     payload = msgpack.packb(obj, use_bin_type=True)
     for decode in (m.decode_wheel_cmd, m.decode_odometry):
         try:
@@ -206,7 +260,7 @@ def test_structured_garbage_is_rejected_or_valid_and_finite(obj) -> None:
 
 
 def test_step_request_until_before_t_is_out_of_range() -> None:
-    bad = msgpack.packb({"v": 1, "type": "step", "seq": 1, "t": 1.0, "until": 0.5, "command": None})
+    bad = msgpack.packb({"v": 2, "type": "step", "seq": 1, "session": 0, "t": 1.0, "until": 0.5, "command": None})
     with pytest.raises(m.OutOfRange):
         m.decode_step_request(bad)
 

@@ -179,7 +179,7 @@ def _run_lockstep(seed: int, steps: int = 300):
     for k in range(steps):
         t = k * T
         w = KIN.wheels_from_twist(0.2 * math.sin(t), 0.1, 0.3 * math.cos(t))
-        r = p.lockstep_step(StepRequest(k, t, t + T, WheelCommand(k, t, w)))
+        r = p.lockstep_step(StepRequest(k, t, (k + 1) * T, WheelCommand(k, t, w)))  # t is the plant's time: the previous until
         replies.append(r)
     return replies, p.true_pose, p.status()
 
@@ -198,7 +198,7 @@ def test_lockstep_is_deterministic_and_seed_dependent() -> None:
 def test_lockstep_start_equals_a_zero_length_first_step() -> None:
     def run(start: bool):
         p = YoubotPlant(G, cmd_latency=LatencyModel(delay=0.02, jitter=0.01), seed=3)
-        first = p.lockstep_start() if start else list(p.lockstep_step(StepRequest(0, 0.0, 0.0, None)).odometry)
+        first = p.lockstep_start(session=0) if start else list(p.lockstep_step(StepRequest(0, 0.0, 0.0, None)).odometry)
         out = [first]
         for k in range(40):
             out.append(p.lockstep_step(StepRequest(k + 1, k * 0.05, (k + 1) * 0.05, WheelCommand(k, k * 0.05, FWD))).odometry)
