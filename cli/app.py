@@ -124,6 +124,7 @@ O_DURATION = typer.Option(None, "--duration", metavar="DURATION", help="Run leng
 O_PARAM = typer.Option(None, "--param", "-p", metavar="KEY=VALUE", help="Controller parameter KEY=VALUE (JSON value; per axis as {\"x\":..,\"y\":..,\"theta\":..}). Repeatable.")
 O_GEOMETRY = typer.Option(None, "--geometry", metavar="PRESET", help="Robot preset: youbot, paper-sim, paper-exp. Default: the scenario's.")
 O_STALE = typer.Option("0.5s", "--stale-after", metavar="DURATION", help="Odometry older than this is stale: command zero, freeze the controllers.")
+O_STALE_RUN = typer.Option(None, "--stale-after", metavar="DURATION", help="Odometry older than this is stale: command zero, freeze the controllers. Default: 0.5 s, or 4 x (latency + 2 x jitter) of the slower direction if that is longer (the rule snpid sweep uses).")
 O_PREDICTOR = typer.Option(False, "--predictor/--no-predictor", help="Delay compensation: predict the pose over the measured delay before forming the error.")
 O_RERUN = typer.Option(RerunMode.auto, "--rerun", metavar="MODE", help="Telemetry to Rerun: auto (viewer if a display, else an .rrd), spawn, connect, serve, off.")
 O_RERUN_URL = typer.Option(None, "--rerun-url", metavar="URL", help="Viewer URL for --rerun connect (e.g. rerun+http://127.0.0.1:9876/proxy).")
@@ -185,7 +186,7 @@ def run_cmd(
     duration: Optional[str] = O_DURATION,
     param: Optional[list[str]] = O_PARAM,
     geometry: Optional[str] = O_GEOMETRY,
-    stale_after: str = O_STALE,
+    stale_after: Optional[str] = O_STALE_RUN,
     predictor: bool = O_PREDICTOR,
     predict_delay: Optional[str] = O_PREDICT_DELAY,
     rerun: RerunMode = O_RERUN,
@@ -200,19 +201,27 @@ def run_cmd(
 ) -> None:
     """Run one scenario and report RMS/MAD tracking errors, timing and counters.
 
-    In realtime and lockstep modes this starts a plant process and a controller process talking over Zenoh on loopback, forwards Ctrl-C to them, and always cleans them up. The plant and network options are the plant's own (`snpid plant --help`); durations take a unit (50ms, 0.2s), a bare number is milliseconds there.
+    In realtime and lockstep modes this starts a plant process and a controller process talking over Zenoh on loopback, forwards Ctrl-C to them, and always cleans them up. The run has an id: its plant carries it and its controller drives no other plant (a foreign plant on the port, or a second plant for the robot, fails the run). The plant and network options are the plant's own (`snpid plant --help`); durations take a unit (50ms, 0.2s), a bare number is milliseconds there.
+
+    The run is ok only if its numbers came from its own plant with the loop closed: at least one odometry sample, finite metrics, at most 10 % of the ticks open loop (stale odometry, missed deadlines, another controller in charge); otherwise it fails with the reason.
 
     Exit codes: 0 ok, 1 the run failed (the reason is printed and in the results), 2 bad arguments, 130 interrupted.
     """
+    from dataclasses import replace
+
     from snpid.plant_sim.options import plant_options
+    from snpid.service.options import STALE_AFTER, stale_after_for
 
     port = session["port"]
     try:
-        copts = controller_options(scenario, controller, mode, seed, duration, param, geometry, stale_after, predictor, predict_delay, session["robot"], series, port=port or SESSION_OPTIONS["port"].default)
+        copts = controller_options(scenario, controller, mode, seed, duration, param, geometry, stale_after or f"{STALE_AFTER!r}s", predictor, predict_delay, session["robot"], series, port=port or SESSION_OPTIONS["port"].default)
         copts.validate()  # a bad --param is a usage error here, not a traceback in the child
         from snpid.cli.harness import plant_options_for
 
         popts = plant_options_for(copts, plant_options(plant))
+        if stale_after is None:  # scaled to the injected delay, as the sweep does
+            models = (popts.cmd_latency, popts.odom_latency)
+            copts = replace(copts, stale_after=stale_after_for(max(m.delay for m in models), max(m.jitter for m in models)))
     except (CliError, ValueError) as exc:
         fail(str(exc))
 
@@ -222,7 +231,7 @@ def run_cmd(
 
         sim = simulate(copts, popts)
         results = sim.results
-        code = 0 if results["status"] == "ok" else 1
+        code = {"ok": 0, "interrupted": 130}.get(results["status"], 1)
         telemetry = open_telemetry(rerun, rerun_url, rrd, recording, copts)
         if telemetry is not None:
             telemetry.log_batch(sim.records)
@@ -249,6 +258,8 @@ def controller_cmd(
     predictor: bool = O_PREDICTOR,
     predict_delay: Optional[str] = O_PREDICT_DELAY,
     startup_timeout: str = typer.Option("10s", "--startup-timeout", metavar="DURATION", help="Give up if the plant is not found within this time."),
+    expect_plant: Optional[str] = typer.Option(None, "--expect-plant", metavar="ID", help="Drive only the plant with this id (16 hex digits, its --plant-id; snpid run passes its own plant's). Default: the one plant found; two plants answering for the robot fail the run."),
+    endpoint_file: Optional[Path] = typer.Option(None, "--endpoint-file", metavar="FILE", help="Where the plant is: the file a plant writes with --endpoint-out, waited for up to --startup-timeout (how snpid run connects to a plant on port 0); replaces --port and --host."),
     plant_timeout: str = typer.Option("1s", "--plant-timeout", metavar="DURATION", help="The plant is lost (the run stops) when no odometry has arrived for --stale-after plus this long, or (lockstep) a step goes unanswered this long, at least 2 s."),
     rerun: RerunMode = O_RERUN,
     rerun_url: Optional[str] = O_RERUN_URL,
@@ -264,12 +275,13 @@ def controller_cmd(
 ) -> None:
     """Run the controller alone against a plant elsewhere (started with `snpid plant`).
 
-    Waits for the plant's liveliness token and first odometry, runs the scenario, sends a zero command on exit, and writes the results (also on SIGINT/SIGTERM, marked interrupted).
+    Waits for the plant's liveliness token and first odometry, runs the scenario, sends a zero command on exit, and writes the results (also on SIGINT/SIGTERM, marked interrupted). The plant takes commands from one controller at a time: a controller that finds another in charge fails with "another controller ID is in charge of ROBOT" within max(1 s, 2 x --stale-after).
 
-    Exit codes: 0 ok, 1 failed (e.g. plant lost), 2 bad arguments, 130 interrupted.
+    Exit codes: 0 ok, 1 failed (e.g. plant lost, another plant or controller, an open loop), 2 bad arguments, 130 interrupted.
     """
     import logging
 
+    from snpid.protocol.keys import parse_id
     from snpid.service.node import ControllerNode, exit_code, install_signal_handlers
 
     logging.basicConfig(level=getattr(logging, log_level.upper(), logging.INFO), format="%(asctime)s %(name)s %(levelname)s: %(message)s", stream=sys.stderr)
@@ -295,6 +307,8 @@ def controller_cmd(
             zenoh_config=None if session["zenoh_config"] is None else str(session["zenoh_config"]),
             startup_timeout=seconds(startup_timeout, "--startup-timeout"),  # type: ignore[arg-type]
             plant_timeout=seconds(plant_timeout, "--plant-timeout"),  # type: ignore[arg-type]
+            expect_plant=None if expect_plant is None else parse_id(expect_plant),
+            endpoint_file=None if endpoint_file is None else str(endpoint_file),
         ).validate()  # --param too: a usage error here, not a traceback later
     except (CliError, ValueError) as exc:
         fail(str(exc))

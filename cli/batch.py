@@ -40,7 +40,9 @@ from snpid.plant_sim.options import PlantOptions
 from snpid.protocol.robot import MecanumKinematics, geometry as geometry_preset
 from snpid.service.batch import BATCH_CONTROLLERS, BatchLoop, loop_schedule, make_batch_controller
 from snpid.service.controllers import AXES, EKF_VARIANTS, make_controllers
+from snpid.service.metrics import diverged
 from snpid.service.options import ControllerOptions
+from snpid.service.results import verdict
 from snpid.service.scenarios import Scenario, get_scenario
 
 CellSpec = tuple[ControllerOptions, PlantOptions]
@@ -136,8 +138,10 @@ def run_batch_cells(cells: Sequence[CellSpec], *, record: bool = False, true_pos
             "cmd": {"sent": steps, "lost": s.cmd_lost, "delivered": int(s.cmd_delays.size), "delay": fast_delay_summary(s.cmd_delays)},
             "odom": {"sent": steps + 1, "lost": s.odom_lost, "delivered": int(s.odom_delays.size), "delay": fast_delay_summary(s.odom_delays)},
         }
+        reason = verdict(part["metrics"], part["counters"], part["timing"], period)  # the rule every engine's ok obeys
+        part["metrics"]["diverged"] = diverged(part["metrics"])
         results.append(_plain({
-            "status": "ok", "reason": None, "mode": "batch",
+            "status": "ok" if reason is None else "failed", "reason": reason, "mode": "batch",
             "controller": {"name": c.controller, "seed": c.seed, "params": built[i][1]},
             "metrics": part["metrics"], "timing": part["timing"], "applied_delays": applied,
             "counters": {"controller": part["counters"], "plant": {"timeouts": s.timeouts, "dropped": s.cmd_lost, "odom_dropped": s.odom_lost}},

@@ -1,12 +1,19 @@
 """Spawn and supervise a plant process and a controller process; always clean up.
 
 ``run_networked`` is what ``snpid run --mode realtime|lockstep`` and the sweep's
-networked engine do: start ``python -m snpid.plant_sim`` listening on a free loopback
-port and ``python -m snpid.cli controller`` connected to it (start order does not
-matter: the controller waits for the plant's liveliness), forward SIGINT/SIGTERM
-to the controller so it writes its results, stop the plant, and return the
-controller's results with the plant's final status merged in. Every child is in
-its own session and is killed if it outlives its welcome, whatever happens.
+networked engine do: start ``python -m snpid.plant_sim`` and ``python -m snpid.cli
+controller`` side by side, forward SIGINT/SIGTERM to the controller so it writes its
+results, stop the plant, and return the controller's results with the plant's final
+status merged in. Every child is in its own session and is killed if it outlives its
+welcome, whatever happens.
+
+No port races, no foreign plant: the run has an id, given to its plant (``--plant-id``);
+the plant listens on port 0 (any free one, unless the caller names a port) and writes the
+endpoint it got to a file in the run's work folder (``--endpoint-out``), which the
+controller waits for (``--endpoint-file``) and connects to, driving only the plant with
+the run's id (``--expect-plant``). A plant that cannot start says why in that file; a plant
+that exits before the run is over without the controller noticing (it would wait for it
+until its start-up timeout) fails the run with the plant's exit code and reason.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from snpid.protocol.session import free_port
+from snpid.protocol.keys import id_text, new_id
 from snpid.plant_sim.options import PlantOptions
 from snpid.service.options import ControllerOptions
 from snpid.service.results import build_results, load_results
@@ -88,17 +95,19 @@ class Child:
         return self.proc.returncode
 
 
-def plant_argv(popts: PlantOptions, port: int, status_out: Path | None = None) -> list[str]:
-    """The command line of a plant process for these options."""
-    argv = [sys.executable, "-m", "snpid.plant_sim", *popts.to_argv(), "--port", str(port)]
+def plant_argv(popts: PlantOptions, port: int | None = None, status_out: Path | None = None) -> list[str]:
+    """The command line of a plant process for these options (``port``: instead of ``popts.port``)."""
+    argv = [sys.executable, "-m", "snpid.plant_sim", *popts.to_argv()]
+    if port is not None:
+        argv += ["--port", str(port)]
     if status_out is not None:
         argv += ["--status-out", str(status_out)]
     return argv
 
 
-def controller_argv(copts: ControllerOptions, port: int, out: Path, rerun: str = "off", rerun_url: str | None = None, rrd: Path | None = None, default_rrd: Path | None = None) -> list[str]:
-    """The command line of a controller process for these options."""
-    argv = [sys.executable, "-m", "snpid.cli", "controller", *copts.to_argv(), "--port", str(port), "--out", str(out), "--quiet"]
+def controller_argv(copts: ControllerOptions, port: int | None, out: Path, rerun: str = "off", rerun_url: str | None = None, rrd: Path | None = None, default_rrd: Path | None = None) -> list[str]:
+    """The command line of a controller process for these options (``port`` None: ``copts.endpoint_file`` says where)."""
+    argv = [sys.executable, "-m", "snpid.cli", "controller", *copts.to_argv(), *([] if port is None else ["--port", str(port)]), "--out", str(out), "--quiet"]
     argv += ["--rerun", rerun]
     if rerun_url:
         argv += ["--rerun-url", rerun_url]
@@ -141,6 +150,7 @@ def run_networked(
 ) -> tuple[dict[str, Any], int]:
     """Run one scenario as two processes over Zenoh; return ``(results, exit_code)``.
 
+    ``port``: where the plant listens (default: any free port, chosen by the plant).
     ``stop``: setting it interrupts the run like Ctrl-C (the controller still writes its results).
     ``workdir``: where the children write their files (``controller.json``, ``plant-status.json``).
     Without one, a ``snpid-run-*`` folder in the temp directory is made and removed after a
@@ -149,16 +159,22 @@ def run_networked(
     """
     from snpid.cli.harness import plant_options_for
 
-    port = port or free_port()
-    copts = ControllerOptions(**{**copts.to_dict(), "port": port})
-    popts = plant_options_for(copts, popts)
     own_workdir = workdir is None
     workdir = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="snpid-run-"))
     workdir.mkdir(parents=True, exist_ok=True)
     results_path = workdir / "controller.json"
     status_path = workdir / "plant-status.json"
+    endpoint_path = workdir / "plant-endpoint.json"
+    for stale in (results_path, status_path, endpoint_path):  # a given workdir may hold an earlier run's files
+        stale.unlink(missing_ok=True)
+    run_id = new_id()
+    popts = plant_options_for(copts, popts).replace(plant_id=run_id, port=port or 0, endpoint_out=endpoint_path)
+    copts = ControllerOptions(**{**copts.to_dict(), "expect_plant": run_id, "endpoint_file": str(endpoint_path)})
     scenario = copts.resolved_scenario()
     budget = copts.startup_timeout + (scenario.duration + 15.0 if copts.mode == "realtime" else 2.0 * scenario.duration + 60.0)
+    # a plant gone while the controller still runs: the controller notices within a tick once its
+    # run is on; before, it would wait for the plant up to its start-up timeout
+    grace = copts.stale_after + copts.plant_timeout + 2.0
 
     interrupted: list[int] = []
     previous: dict[int, Any] = {}
@@ -172,20 +188,26 @@ def run_networked(
     plant = controller = None
     forwarded = False
     timed_out = False
+    plant_early: str | None = None  # why the run failed on the plant's side, when the controller could not say
     try:
-        plant = Child("plant", plant_argv(popts, port, status_path), stderr=stderr)
-        controller = Child("controller", controller_argv(copts, port, results_path, rerun, rerun_url, rrd, default_rrd), stderr=stderr)
+        plant = Child("plant", plant_argv(popts, status_out=status_path), stderr=stderr)
+        controller = Child("controller", controller_argv(copts, None, results_path, rerun, rerun_url, rrd, default_rrd), stderr=stderr)
         deadline = time.monotonic() + budget
-        plant_exit_logged = False
+        plant_exit_at: float | None = None
         while controller.poll() is None:
             if stop is not None and stop.is_set() and not interrupted:
                 interrupted.append(signals.SIGINT)
             if interrupted and not forwarded:
                 controller.send(interrupted[0])  # the signal received, so the results name it
                 forwarded = True
-            if plant.poll() is not None and not plant_exit_logged:
+            if plant.poll() is not None and plant_exit_at is None:
+                plant_exit_at = time.monotonic()
                 log.warning("plant process exited early with code %s", plant.poll())
-                plant_exit_logged = True
+            if plant_exit_at is not None and not forwarded and time.monotonic() - plant_exit_at > grace:
+                plant_early = f"the run's plant {id_text(run_id)} exited early with code {plant.poll()}{_plant_said(endpoint_path)}"
+                log.error("%s; stopping the controller", plant_early)
+                controller.stop(timeout=5.0, signum=signals.SIGTERM)
+                break
             if time.monotonic() > deadline:
                 timed_out = True
                 log.error("controller did not finish within %.0f s; stopping it", budget)
@@ -210,6 +232,8 @@ def run_networked(
         if interrupted and not timed_out:  # a signal that came before the controller could take it
             results["status"] = "interrupted"
             results["reason"] = f"{signals.Signals(interrupted[0]).name} received before the controller started its run (it exited with code {ctrl_code})"
+    if plant_early is not None:
+        results["status"], results["reason"] = "failed", plant_early
     if timed_out and results.get("status") == "ok":
         results["status"], results["reason"] = "failed", f"controller did not finish within {budget:.0f} s"
     if interrupted and results.get("status") == "ok":
@@ -222,12 +246,33 @@ def run_networked(
             results["applied_delays"] = final_status.get("latency", {})
     except (OSError, ValueError):
         pass
+    endpoint = None
+    try:
+        endpoint = json.loads(endpoint_path.read_text()).get("endpoint")
+    except (OSError, ValueError):
+        pass
     kept: str | None = str(workdir)
     if own_workdir and not keep_workdir and results.get("status") == "ok":
         shutil.rmtree(workdir, ignore_errors=True)  # everything in it is in the results now
         kept = None
     elif own_workdir and results.get("status") == "failed":
         results["reason"] = f"{results.get('reason') or results.get('status')} (the processes' files are kept in {workdir})"
-    results["processes"] = {"controller_exit": ctrl_code, "plant_exit": plant.proc.returncode if plant is not None else None, "port": port, "workdir": kept}
+    results["processes"] = {"controller_exit": ctrl_code, "plant_exit": plant.proc.returncode if plant is not None else None, "plant": id_text(run_id), "endpoint": endpoint, "port": _port_of(endpoint), "workdir": kept}
     code = {"ok": 0, "interrupted": 130}.get(results.get("status"), 1)
     return results, code
+
+
+def _plant_said(endpoint_path: Path) -> str:
+    """What the plant wrote of its failure to start (``: ...``), if it did."""
+    try:
+        error = json.loads(endpoint_path.read_text()).get("error")
+    except (OSError, ValueError):
+        return ""
+    return f": {error}" if error else ""
+
+
+def _port_of(endpoint: str | None) -> int | None:
+    try:
+        return int(str(endpoint).rsplit(":", 1)[1])
+    except (IndexError, ValueError):
+        return None

@@ -36,7 +36,7 @@ from snpid.plant_sim.options import PlantOptions
 from snpid.protocol.robot import AXES
 from snpid.service.controllers import CONTROLLERS
 from snpid.service.metrics import diverged, summarize
-from snpid.service.options import ControllerOptions
+from snpid.service.options import ControllerOptions, stale_after_for
 from snpid.service.scenarios import get_scenario
 
 ENGINES = ("lockstep", "realtime", "inprocess", "batch")
@@ -126,7 +126,7 @@ class Cell:
 
     def options(self, engine: str) -> tuple[ControllerOptions, PlantOptions]:
         mode = "inprocess" if engine in ("inprocess", "batch") else engine
-        copts = ControllerOptions(scenario=self.scenario, controller=self.name, params=dict(self.params), seed=self.seed, duration=self.duration, predictor=self.predictor, mode=mode, stale_after=max(0.5, 4 * (self.latency + 2 * self.jitter)))
+        copts = ControllerOptions(scenario=self.scenario, controller=self.name, params=dict(self.params), seed=self.seed, duration=self.duration, predictor=self.predictor, mode=mode, stale_after=stale_after_for(self.latency, self.jitter))
         model = self.latency_model()
         cmd = model if self.direction in ("both", "cmd") else LatencyModel()
         odom = model if self.direction in ("both", "odom") else LatencyModel()

@@ -3,33 +3,42 @@
 ``python -m snpid.plant_sim --port 7447 --latency 50ms --jitter 10ms --seed 1`` (or
 ``snpid plant ...``) runs it; :func:`run_plant` runs it from Python.
 
-Zenoh I/O (keys from ``snpid.protocol.keys``, robot id ``--robot``)
---------------------------------------------------------------
-* subscribes ``snpid/<robot>/base/wheel_cmd``; the callback only stores
-  ``(payload bytes, time.monotonic())`` and wakes the main thread;
-* publishes ``snpid/<robot>/base/odometry`` (real-time mode);
-* queryables ``.../base/status`` (reply: ``status`` map), ``.../base/reset``
-  (zero the odometry; reply: ``reset`` map) and, in lockstep,
-  ``snpid/<robot>/sim/step`` (a ``step`` request -> ``step_reply``). Their
-  callbacks only enqueue the query; the main thread decodes and replies;
-* the liveliness token ``snpid/<robot>/alive/plant`` is declared last, so a
-  client that sees it can use everything above.
+Zenoh I/O (keys from ``snpid.protocol.keys``, robot id ``--robot``, plant id ``--plant-id``)
+---------------------------------------------------------------------------------------
+* subscribes ``snpid/<robot>/base/wheel_cmd``; the callback decodes (strictly: a bad payload
+  is counted by its error code and logged, the first 5 of each code, then one in 100) and
+  puts the command with ``time.monotonic()`` into a bounded inbox, then wakes the main thread;
+* publishes ``snpid/<robot>/base/odometry`` (real-time mode), every message naming this
+  plant and the controller session in charge;
+* queryables ``.../base/status`` (reply: ``status`` map; any selector that reaches it),
+  ``.../base/reset`` (zero the odometry; reply: ``reset`` map) and, in lockstep,
+  ``snpid/<robot>/sim/step`` (a ``step`` request -> ``step_reply``). Reset and step act only on
+  a query for their exact key with no selector parameters: a wildcard (``snpid/**``,
+  ``.../base/*``, what a browser sends) is ignored, parameters get an error reply; both counted
+  (``node.selector_refused``). Their callbacks only enqueue the query (bounded); the main
+  thread replies;
+* watches the controllers' tokens ``snpid/<robot>/alive/controller/*`` (who may command, who
+  is in charge: ``YoubotPlant.controller_token``);
+* the liveliness token ``snpid/<robot>/alive/plant/<id>`` is declared last, so a client that
+  sees it can use everything above; then, with ``--endpoint-out FILE``, the bound endpoint
+  (``--port 0``: any free port) is written to FILE for the launcher.
 
-Real time (``mode="realtime"``): the model clock is ``time.monotonic()``. The
-main loop drains received commands (strict decoding; a bad payload is counted
-by its error code and logged: the first 5 of each code, then one in 100), advances the model to now,
-publishes the odometry due (``sent`` is the actual publish time) and sleeps
-until the next model event or a new message.
+Inboxes are bounded (:data:`INBOX`) and drained on a budget per cycle (:data:`BUDGET`): a
+flood of any rate on any key cannot stop the odometry; what does not fit is dropped and
+counted by cause (``node.inbox_dropped``).
 
-Lockstep (``mode="lockstep"``): the plant owns simulated time, starting at 0.
-Only ``step`` queries advance it, through ``YoubotPlant.lockstep_step`` — the
-same call the in-process harness makes, so the trajectories are bit-identical.
-Wheel commands published on the topic are counted (``ignored_cmd``) and
-ignored; odometry is returned in the step reply, not published.
+Real time (``mode="realtime"``): the model clock is ``time.monotonic()``. The main loop takes
+the commands received, advances the model to now, publishes the odometry due (``sent`` is the
+actual publish time) and sleeps until the next model event or a new message.
 
-SIGINT/SIGTERM (or ``stop_event``) stop it cleanly: tokens and declarations
-are undeclared, ``status_out`` is written (status plus the raw applied delays),
-the session is closed, exit code 0.
+Lockstep (``mode="lockstep"``): the plant owns simulated time, starting at 0. Only ``step``
+queries advance it, through ``YoubotPlant.lockstep_step`` — the same call the in-process
+harness makes, so the trajectories are bit-identical. Wheel commands published on the topic
+are counted (``ignored_cmd``) and ignored; odometry is returned in the step reply, not
+published.
+
+SIGINT/SIGTERM (or ``stop_event``) stop it cleanly: tokens and declarations are undeclared,
+``status_out`` is written (status plus the raw applied delays), the session is closed, exit 0.
 """
 
 from __future__ import annotations
@@ -48,22 +57,25 @@ from typing import Any
 
 from snpid.protocol import messages as msg
 from snpid.protocol import zenoh_log
-from snpid.protocol.keys import Keys
+from snpid.protocol.keys import Keys, id_of_key, id_text, new_id
 from snpid.protocol.options import UsageError, one_line, run_cli, with_options
 from snpid.protocol.ratelimit import RateLimitedLog
-from snpid.protocol.session import endpoint
+from snpid.protocol.session import bound_endpoints, endpoint
 
 from .options import PLANT_OPTIONS, PLANT_PROCESS_OPTIONS, PLANT_SESSION_OPTIONS, PlantOptions, build_plant, plant_options
+from .youbot import StepRefused
 
 log = logging.getLogger("snpid.plant")
 
-# Longest simulated time one lockstep step may advance: a step to t = 1e7 s would keep the
-# plant integrating for hours, deaf to everything (a controller steps one period, 0.05 s).
-MAX_STEP_SPAN = 10.0  # s
+# What each inbox holds at most between two cycles of the main loop, and what one cycle takes
+# from it before it advances the model and publishes the odometry due. Commands: the newest
+# matter (a full inbox drops its oldest); queries are answered a few per cycle.
+INBOX = {"wheel_cmd": 1024, "token": 1024, "query": 64}
+BUDGET = {"wheel_cmd": 256, "token": 1024, "query": 8}
 
 
 # ----------------------------------------------------------------------------- the node
-_CMD, _STATUS, _RESET, _STEP, _CONTROLLER = "cmd", "status", "reset", "step", "controller"
+_STATUS, _RESET, _STEP = "status", "reset", "step"
 
 
 class PlantNode:
@@ -72,32 +84,72 @@ class PlantNode:
     def __init__(self, options: PlantOptions, stop_event: threading.Event | None = None) -> None:
         self.options = options
         self.keys = Keys(options.robot)
+        self.plant_id = options.plant_id if options.plant_id is not None else new_id()
         self.stop_event = stop_event
         self._stop = threading.Event()
         self._wake = threading.Event()
-        self._inbox: collections.deque[tuple[str, Any, float]] = collections.deque()
+        self._lockstep = options.mode == "lockstep"
+        # bounded inboxes, filled by Zenoh's threads, emptied by the main thread
+        self._cmds: collections.deque[tuple[msg.WheelCommand, float]] = collections.deque(maxlen=INBOX["wheel_cmd"])
+        self._tokens: collections.deque[tuple[int, bool, str]] = collections.deque(maxlen=INBOX["token"])
+        self._queries: collections.deque[tuple[str, Any]] = collections.deque(maxlen=INBOX["query"])
+        self._rx_lock = threading.Lock()  # the counters below are written by Zenoh's threads
+        self._rx_rejected: collections.Counter[str] = collections.Counter()
+        self.inbox_dropped: collections.Counter[str] = collections.Counter()
         self._badlog = RateLimitedLog(log)
         self.started = time.monotonic()
-        self.plant = build_plant(options, t0=self.started if options.mode == "realtime" else 0.0)
+        self.plant = self._model(self.started if options.mode == "realtime" else 0.0)
         self.counters: collections.Counter[str] = collections.Counter()
         self.step_rejected: collections.Counter[str] = collections.Counter()
         self.query_rejected: collections.Counter[str] = collections.Counter()
+        self.selector_refused: collections.Counter[str] = collections.Counter()
         self.stop_reason: str | None = None
+        self.endpoint: str | None = None
+        self._ignored_logged = False
+
+    def _model(self, t0: float) -> Any:
+        return build_plant(self.options, t0=t0, plant_id=self.plant_id, require_token=True)
 
     # ---------------------------------------------------------------- callbacks (Zenoh threads)
+    def _wakeup(self) -> None:
+        if not self._wake.is_set():  # an Event.set per message is costly under a flood
+            self._wake.set()
+
+    def _put(self, inbox: collections.deque, kind: str, item: Any) -> None:
+        if len(inbox) >= inbox.maxlen:  # type: ignore[operator]
+            with self._rx_lock:
+                self.inbox_dropped[kind] += 1  # the oldest goes: the newest command matters most
+        inbox.append(item)
+        self._wakeup()
+
     def _on_cmd(self, sample: Any) -> None:
-        self._inbox.append((_CMD, sample.payload.to_bytes(), time.monotonic()))
-        self._wake.set()
+        t_rx = time.monotonic()
+        if self._lockstep:
+            with self._rx_lock:
+                self.counters["ignored_cmd"] += 1
+            return
+        try:
+            cmd = msg.decode_wheel_cmd(sample.payload.to_bytes())
+        except msg.MessageError as err:
+            with self._rx_lock:
+                self._rx_rejected[err.code] += 1
+            self._badlog(f"wheel_cmd:{err.code}", f"rejected wheel command ({err.code}): {err}")
+            self._wakeup()
+            return
+        self._put(self._cmds, "wheel_cmd", (cmd, t_rx))
 
     def _on_controller_token(self, sample: Any) -> None:
-        if str(sample.kind).endswith("PUT"):
-            self._inbox.append((_CONTROLLER, str(sample.key_expr), time.monotonic()))
-            self._wake.set()
+        key = str(sample.key_expr)
+        session = id_of_key(key)
+        if session is None:  # not .../alive/controller/<16 hex>: nobody this plant can know
+            with self._rx_lock:
+                self.counters["token_bad_key"] += 1
+            return
+        self._put(self._tokens, "token", (session, str(sample.kind).endswith("PUT"), key))
 
     def _queue_query(self, kind: str):
         def callback(query: Any) -> None:
-            self._inbox.append((kind, query, time.monotonic()))
-            self._wake.set()
+            self._put(self._queries, "query", (kind, query))
 
         return callback
 
@@ -117,19 +169,33 @@ class PlantNode:
     def _now(self) -> float:
         return time.monotonic() if self.options.mode == "realtime" else self.plant.t
 
-    def _handle_cmd(self, payload: bytes, t_rx: float) -> None:
-        if self.options.mode == "lockstep":
-            self.counters["ignored_cmd"] += 1
-            if self.counters["ignored_cmd"] == 1:
-                log.warning("lockstep mode: ignoring wheel commands on %s (send them in %s steps)", self.keys.wheel_cmd, self.keys.step)
-            return
-        try:
-            cmd = msg.decode_wheel_cmd(payload)
-        except msg.MessageError as err:
-            self.plant.count_rejected(err.code)
-            self._badlog(f"wheel_cmd:{err.code}", f"rejected wheel command ({err.code}): {err}")
-            return
+    def _take_rejected(self) -> None:
+        """Move the callbacks' rejection counts into the model's (one place the status reads)."""
+        if self._rx_rejected:
+            with self._rx_lock:
+                counts, self._rx_rejected = self._rx_rejected, collections.Counter()
+            for code, n in counts.items():
+                self.plant.count_rejected(code, n)
+
+    def _handle_cmd(self, cmd: msg.WheelCommand, t_rx: float) -> None:
+        c = self.plant.counters
+        refused = c["not_owner"], c["no_token"]
         self.plant.receive_command(cmd, t_rx)
+        if c["not_owner"] != refused[0]:
+            self._badlog("wheel_cmd:not_owner", f"refused a command of controller {id_text(cmd.session)}: {self.plant.owner_text()} is in charge")
+        elif c["no_token"] != refused[1]:
+            self._badlog("wheel_cmd:no_token", f"refused a command of session {id_text(cmd.session)}: it holds no liveliness token {self.keys.alive_controller(cmd.session)}")
+
+    def _handle_token(self, session: int, alive: bool, key: str) -> None:
+        """A controller session's token appeared or went; in real time, what was due before happens first."""
+        if self.options.mode == "realtime":
+            self._advance(time.monotonic())
+        was_owner = session == self.plant.owner
+        self.plant.controller_token(session, alive)
+        if alive:
+            log.info("controller session %s is up (%s)", id_text(session), key)
+        else:
+            log.info("controller session %s is gone%s", id_text(session), " (it was in charge: nobody is now)" if was_owner else "")
 
     def _status(self, publish: bool = True) -> dict[str, Any]:
         now = self._now()
@@ -138,16 +204,23 @@ class PlantNode:
                 self._advance(now)
             else:
                 self.plant.advance(now)
+        self._take_rejected()
         st = self.plant.status(now)
         st["robot"] = self.options.robot
         st["mode"] = self.options.mode
+        with self._rx_lock:
+            counters, dropped = dict(self.counters), dict(self.inbox_dropped)
         st["node"] = {
             "pid": os.getpid(),
-            "endpoint": endpoint(self.options.port, self.options.host) if self.options.zenoh_config is None else None,
+            "plant": id_text(self.plant_id),
+            "endpoint": self.endpoint,
             "wall_uptime": time.monotonic() - self.started,
-            "counters": dict(self.counters),
+            "counters": counters,
             "step_rejected": dict(self.step_rejected),
             "query_rejected": dict(self.query_rejected),
+            "selector_refused": dict(self.selector_refused),
+            "inbox": {"capacity": dict(INBOX), "budget": dict(BUDGET), "pending": {"wheel_cmd": len(self._cmds), "token": len(self._tokens), "query": len(self._queries)}},
+            "inbox_dropped": dropped,
             "security": zenoh_log.status(),  # refused TLS handshakes, access-control denials (issue 18)
         }
         return st
@@ -159,10 +232,7 @@ class PlantNode:
         except Exception as exc:  # noqa: BLE001
             log.warning("could not send %s: %s", what, exc)
         finally:
-            try:
-                query.drop()
-            except Exception:  # noqa: BLE001
-                pass
+            _drop(query)
 
     def _reply(self, query: Any, key: str, payload: bytes) -> None:
         self._answer(query, lambda: query.reply(key, payload), f"a reply on {key}")
@@ -170,8 +240,27 @@ class PlantNode:
     def _reply_err(self, query: Any, text: str) -> None:
         self._answer(query, lambda: query.reply_err(text.encode()), "an error reply")
 
+    def _selector_refused(self, kind: str, query: Any) -> bool:
+        """Reset and step act only on their exact key, without selector parameters. True: refused."""
+        exact = self.keys.reset if kind == _RESET else self.keys.step
+        asked = str(query.key_expr)
+        if asked != exact:  # a wildcard reached us (browsing): never act, say nothing (status answers)
+            self.selector_refused[f"{kind}:wildcard"] += 1
+            self._badlog(f"query:{kind}:wildcard", f"ignored a {kind} query for {asked!r}: {kind} acts only on a query for {exact} itself")
+            _drop(query)
+            return True
+        parameters = str(query.parameters)
+        if parameters:
+            self.selector_refused[f"{kind}:parameters"] += 1
+            self._badlog(f"query:{kind}:parameters", f"refused a {kind} query with selector parameters {parameters!r}")
+            self._reply_err(query, f"selector: {kind} takes no selector parameters, got {parameters!r}; nothing was done")
+            return True
+        return False
+
     def _handle_query(self, kind: str, query: Any) -> None:
         self.counters[f"{kind}_queries"] += 1
+        if kind in (_RESET, _STEP) and self._selector_refused(kind, query):
+            return
         if kind in (_STATUS, _RESET) and query.payload is not None and len(query.payload.to_bytes()) > 0:
             # these take no request: a payload is someone else's message or garbage; never act on it
             self.query_rejected[kind] += 1
@@ -184,7 +273,7 @@ class PlantNode:
             now = self._now()
             self.plant.reset_odometry(now)
             log.info("odometry reset at t = %.6f", now)
-            self._reply(query, self.keys.reset, msg.encode_map({"type": "reset", "t": self.plant.t, "resets": self.plant.counters["resets"]}))
+            self._reply(query, self.keys.reset, msg.encode_map({"type": "reset", "t": self.plant.t, "resets": self.plant.counters["resets"], "plant": id_text(self.plant_id)}))
         elif kind == _STEP:
             if self.options.mode != "lockstep":
                 self.step_rejected["not_lockstep"] += 1
@@ -193,13 +282,16 @@ class PlantNode:
             payload = query.payload
             try:
                 request = msg.decode_step_request(b"" if payload is None else payload.to_bytes())
-                if request.until - self.plant.t > MAX_STEP_SPAN:
-                    raise msg.OutOfRange(f"step to until = {request.until:g} s spans more than {MAX_STEP_SPAN:g} s from plant time {self.plant.t:g} s")
                 reply = self.plant.lockstep_step(request)
             except msg.MessageError as err:
                 self.step_rejected[err.code] += 1
                 self._badlog(f"step:{err.code}", f"rejected step request ({err.code}): {err}")
                 self._reply_err(query, f"{err.code}: {err}")
+                return
+            except StepRefused as err:
+                self.step_rejected[err.code] += 1
+                self._badlog(f"step:{err.code}", f"refused step {request.seq} of session {id_text(request.session)}: {err}")
+                self._reply_err(query, str(err))
                 return
             except ValueError as err:
                 self.step_rejected["invalid"] += 1
@@ -208,27 +300,17 @@ class PlantNode:
             self.counters["steps"] += 1
             self._reply(query, self.keys.step, msg.encode(reply))
 
-    def _drain(self) -> None:
-        inbox = self._inbox
-        while inbox:
-            kind, obj, t_rx = inbox.popleft()
-            if kind == _CMD:
-                self._handle_cmd(obj, t_rx)
-            elif kind == _CONTROLLER:
-                self._handle_new_controller(obj)
-            else:
-                self._handle_query(kind, obj)
-
-    def _handle_new_controller(self, key: str) -> None:
-        """A controller's liveliness token appeared: accept its numbering from 0 (real time only).
-
-        In lockstep the plant serves one run: restart it for another.
-        """
-        if self.options.mode != "realtime":
-            return
-        self._advance(time.monotonic())  # what was due before the newcomer arrived happens first
-        self.plant.new_controller()
-        log.info("controller session %d (%s): command numbering starts over", self.plant.counters["controller_sessions"], key)
+    def _drain(self) -> bool:
+        """One cycle's share of the inboxes: tokens first (a command is judged by who holds one),
+        then commands, then queries, each up to its budget. True if something is left."""
+        self._take_rejected()
+        for inbox, kind, handle in ((self._tokens, "token", self._handle_token), (self._cmds, "wheel_cmd", self._handle_cmd), (self._queries, "query", self._handle_query)):
+            for _ in range(min(len(inbox), BUDGET[kind])):
+                handle(*inbox.popleft())
+        if self._lockstep and self.counters.get("ignored_cmd") and not self._ignored_logged:
+            self._ignored_logged = True
+            log.warning("lockstep mode: ignoring wheel commands on %s (send them in %s steps)", self.keys.wheel_cmd, self.keys.step)
+        return bool(self._tokens or self._cmds or self._queries)
 
     def _advance(self, now: float) -> None:
         self.plant.advance(now)
@@ -264,23 +346,29 @@ class PlantNode:
             declared.append(session.declare_subscriber(keys.wheel_cmd, self._on_cmd))
             declared.append(session.declare_queryable(keys.status, self._queue_query(_STATUS)))
             declared.append(session.declare_queryable(keys.reset, self._queue_query(_RESET)))
-            declared.append(session.liveliness().declare_subscriber(keys.alive_controller, self._on_controller_token, history=True))
+            declared.append(session.liveliness().declare_subscriber(keys.alive_controllers, self._on_controller_token, history=True))
             if self.options.mode == "lockstep":
                 declared.append(session.declare_queryable(keys.step, self._queue_query(_STEP)))
-            token = session.liveliness().declare_token(keys.alive_plant)
+            token = session.liveliness().declare_token(keys.alive_plant(self.plant_id))
             declared.append(token)
-            where = zenoh_log.endpoint_summary(self.options.zenoh_config, [endpoint(self.options.port, self.options.host)])
-            log.info("plant %r ready (%s, %s, seed %d) on %s", self.options.robot, self.options.mode, self.options.geometry, self.options.seed, where)
+            self.endpoint = self._bound_endpoint(session)
+            where = zenoh_log.endpoint_summary(self.options.zenoh_config, [self.endpoint or endpoint(self.options.port, self.options.host, listen=True)])
+            log.info("plant %s %r ready (%s, %s, seed %d) on %s", id_text(self.plant_id), self.options.robot, self.options.mode, self.options.geometry, self.options.seed, where)
             realtime = self.options.mode == "realtime"
             if realtime:  # the model's clock starts now, not when the session began opening
-                self.plant = build_plant(self.options, t0=time.monotonic())
+                self.plant = self._model(time.monotonic())
+            while self._tokens:  # tokens seen while starting (history) belong to the new model too
+                self._handle_token(*self._tokens.popleft())
+            if self.options.endpoint_out is not None:
+                write_status(self.options.endpoint_out, {"plant": id_text(self.plant_id), "endpoint": self.endpoint, "robot": self.options.robot, "pid": os.getpid()})
             while not self._stopping():
                 self._wake.clear()
-                self._drain()
+                more = self._drain()
                 if realtime:
                     self._advance(time.monotonic())
-                    self._wait(self.plant.next_event_time())
-                else:
+                    if not more:
+                        self._wait(self.plant.next_event_time())
+                elif not more:
                     self._wait(None)
             log.info("stopping (%s)", self.stop_reason)
         finally:
@@ -289,7 +377,21 @@ class PlantNode:
                     obj.undeclare()
                 except Exception as exc:  # noqa: BLE001
                     log.debug("undeclare failed: %s", exc)
-            self._inbox.clear()
+            self._cmds.clear()
+            self._tokens.clear()
+            self._queries.clear()
+
+    def _bound_endpoint(self, session: Any) -> str | None:
+        """Where the plant really listens (port 0 resolved); None with a user's configuration file."""
+        if self.options.zenoh_config is not None:
+            return None
+        asked = endpoint(self.options.port, self.options.host, listen=True)
+        if self.options.port != 0:
+            return asked
+        found = [e for e in bound_endpoints(session) if e.startswith("tcp/")]
+        if not found:
+            raise RuntimeError(f"listening on {asked}, but Zenoh's admin space did not say which port it got")
+        return found[0]
 
     def final_status(self) -> dict[str, Any]:
         """The status with the raw applied delays of both directions (s), for ``status_out``."""
@@ -297,6 +399,13 @@ class PlantNode:
         st["stop_reason"] = self.stop_reason
         st["delays"] = {"cmd": list(self.plant.cmd_queue.delays), "odom": list(self.plant.odom_queue.delays)}
         return st
+
+
+def _drop(query: Any) -> None:
+    try:
+        query.drop()
+    except Exception:  # noqa: BLE001
+        pass
 
 
 def write_status(path: Path, status: dict[str, Any]) -> None:
@@ -329,7 +438,13 @@ def run_plant(options: PlantOptions, stop_event: threading.Event | None = None) 
 
             session = zenoh.open(options.session_config().to_zenoh())
         except Exception as exc:  # noqa: BLE001 - a bad config or a taken port: one clear line
-            log.error("cannot open the Zenoh session (%s): %s", options.zenoh_config or endpoint(options.port, options.host), exc)
+            text = f"cannot open the Zenoh session ({options.zenoh_config or endpoint(options.port, options.host, listen=True)}): {' '.join(str(exc).split())[:300]}"
+            log.error("%s", text)
+            if options.endpoint_out is not None:  # the launcher waits for this file: tell it why it will not come
+                try:
+                    write_status(options.endpoint_out, {"plant": id_text(node.plant_id), "error": text, "pid": os.getpid()})
+                except OSError as err:
+                    log.error("could not write %s: %s", options.endpoint_out, err)
             return 1
         try:
             node.serve(session)

@@ -79,6 +79,9 @@ FLAG_NAMES = {FLAG_TIMEOUT: "timeout", FLAG_LIMITED: "limited", FLAG_RESET: "res
 # Commands in flight through the inbound delivery queue at most: a flood of valid commands at
 # any rate (with a delay, each waits in the queue) cannot grow the plant without bound.
 MAX_PENDING_COMMANDS = 4096
+# Longest simulated time one lockstep step may advance, whatever the odometry rate: a step to
+# t = 1e7 s would keep the plant integrating for hours, deaf to everything.
+MAX_STEP_SPAN = 10.0  # s
 
 
 class StepRefused(ValueError):
@@ -245,7 +248,6 @@ class YoubotPlant:
             self.counters["queue_full"] += 1
             return None
         self._last_rx_seq = cmd.seq
-        self._owner_last_rx = t
         self.counters["accepted"] += 1
         return self.cmd_queue.push((cmd.session, cmd), t)
 
@@ -274,6 +276,7 @@ class YoubotPlant:
             self._contested = True
             return "no_token"
         if session == self.owner:
+            self._owner_last_rx = t  # heard from: a step, or any command of its session
             return None
         silent = self.watchdog is not None and self._timed_out and t - self._owner_last_rx >= self.watchdog
         if self.owner is None or silent:
@@ -297,9 +300,9 @@ class YoubotPlant:
         """Who is in charge, for a message."""
         return "nobody" if self.owner is None else f"controller {id_text(self.owner)}"
 
-    def count_rejected(self, code: str) -> None:
-        """Count a payload the decoder rejected (``MessageError.code``). Changes no dynamics."""
-        self.rejected[code] = self.rejected.get(code, 0) + 1
+    def count_rejected(self, code: str, n: int = 1) -> None:
+        """Count ``n`` payloads the decoder rejected (``MessageError.code``). Changes no dynamics."""
+        self.rejected[code] = self.rejected.get(code, 0) + n
 
     def _wheels_of(self, cmd: WheelCommand) -> tuple[float, float, float, float]:
         if cmd.wheels is not None:
@@ -459,13 +462,14 @@ class YoubotPlant:
             raise StepRefused("seq_order", f"seq_order: step {request.seq} does not follow step {self._last_step_seq} of this session")
         if request.t != self.t:
             raise StepRefused("time_mismatch", f"time_mismatch: step t = {request.t!r} s is not the plant's time {self.t!r} s")
-        span = max_step_span(self.odom_period)
+        span = min(MAX_STEP_SPAN, max_step_span(self.odom_period))
         if request.until - self.t > span:
             raise StepRefused("too_long", f"too_long: a step to until = {request.until:g} s spans {request.until - self.t:g} s; at {1 / self.odom_period:g} Hz odometry one reply holds at most {span:g} s")
         self._last_step_seq = request.seq
         if request.command is not None:
             self.receive_command(request.command, request.t)
         self.advance(request.until)
+        self._owner_last_rx = self.t  # the owner was with the plant for the whole step
         odometry = tuple(self.pop_odometry(request.until))
         if len(odometry) > MAX_REPLY_ODOMETRY:  # held back by an earlier delay: too many for one reply
             raise StepRefused("reply_overflow", f"reply_overflow: {len(odometry)} odometry messages are due at {request.until:g} s, more than one reply holds ({MAX_REPLY_ODOMETRY})")

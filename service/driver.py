@@ -84,18 +84,18 @@ class LockstepLink:
     deliverable at ``t0``; every ``write`` sends the tick's command with ``until`` = the next
     tick's time and keeps the odometry of the reply for the next ``read``. An odometry message's
     receive time is its delivery time (``sent``): there is no transport in simulated time.
-    Steps and commands carry ``session`` (this controller session's id).
+    Steps and commands carry ``session_id`` (this controller session's id).
     """
 
-    def __init__(self, step: StepFn, session: int = 0) -> None:
+    def __init__(self, step: StepFn, session_id: int = 0) -> None:
         self._step = step
-        self.session = session
+        self.session_id = session_id
         self._seq = 0
         self._delivered: tuple[Odometry, ...] = ()
 
     def start(self, t0: float = 0.0) -> None:
         self._seq = 0
-        self._delivered = self._step(StepRequest(seq=0, t=t0, until=t0, command=None, session=self.session)).odometry
+        self._delivered = self._step(StepRequest(seq=0, t=t0, until=t0, command=None, session=self.session_id)).odometry
 
     def read(self, now: float, behind: float = 0.0) -> Received:
         delivered, self._delivered = self._delivered, ()
@@ -103,8 +103,8 @@ class LockstepLink:
 
     def write(self, command: WheelCommand, until: float) -> None:
         self._seq += 1
-        command = WheelCommand(command.seq, command.sent, command.wheels, command.twist, self.session)
-        self._delivered = self._step(StepRequest(seq=self._seq, t=command.sent, until=until, command=command, session=self.session)).odometry
+        command = WheelCommand(command.seq, command.sent, command.wheels, command.twist, self.session_id)
+        self._delivered = self._step(StepRequest(seq=self._seq, t=command.sent, until=until, command=command, session=self.session_id)).odometry
 
 
 def drive(

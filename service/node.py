@@ -14,17 +14,22 @@ Lockstep (``mode="lockstep"``)
     The plant owns simulated time; each tick is one ``sim/step`` query carrying the command,
     answered with the odometry delivered by the next tick (the schedule of the in-process harness).
 
-Start-up waits for the plant's liveliness token and (real time) its first odometry, up to
-``startup_timeout``. The link judges the plant: if its token disappears, or no odometry arrives
-for ``stale_after + plant_timeout``, or a step goes unanswered, the run stops with status
-``failed`` and the link's reason. On every exit the controller stops the wheels (real time),
-asks the plant for its counters and writes its results.
+Start-up waits for the plant's endpoint file (``endpoint_file``, what ``snpid run`` passes:
+the plant writes it once it listens), then for the plant's liveliness token and (real time) its
+first odometry, up to ``startup_timeout``. The link judges the plant and who is in charge: if
+the plant's token disappears, no odometry arrives for ``stale_after + plant_timeout``, a step
+goes unanswered, another plant answers for the robot or another controller is in charge, the
+run stops with status ``failed`` and the link's reason. On every exit the controller stops the
+wheels (real time), asks its plant for its counters and writes its results, which name this
+controller session and the plant it drove (``session``).
 """
 
 from __future__ import annotations
 
 import gc
+import json
 import logging
+import re
 import signal
 import threading
 import time
@@ -32,9 +37,9 @@ from pathlib import Path
 from typing import Any, Callable
 
 from snpid.protocol import zenoh_log
-from snpid.protocol.keys import Keys
+from snpid.protocol.keys import Keys, id_text, new_id, parse_id
 from snpid.protocol.session import SessionConfig, endpoint, open_session
-from snpid.service.driver import PlantLost, StartupTimeout, drive
+from snpid.service.driver import PlantLost, RunFailure, StartupTimeout, drive
 from snpid.service.links import LockstepZenohLink, RealtimeZenohLink, ZenohLink
 from snpid.service.loop import ControlLoop
 from snpid.service.options import ControllerOptions, build_loop, loop_results
@@ -77,6 +82,9 @@ class ControllerNode:
         self._report: Callable[[], dict[str, Any]] | None = None
         self._next_progress = 0.0
         self._duration = 0.0
+        self.session_id = new_id()
+        self.expect_plant = options.expect_plant
+        self.port, self.host = options.port, options.host
 
     # ---------------------------------------------------------------- helpers
     def _event(self, level: str, text: str) -> None:
@@ -99,11 +107,41 @@ class ControllerNode:
         opts = self.options
 
         def where() -> str:  # at failure time: the endpoints dialled and what Zenoh's log said of them (issue 18)
-            return f"snpid/{opts.robot} at {zenoh_log.dial_report(opts.zenoh_config, [endpoint(opts.port, opts.host)])}"
+            return f"snpid/{opts.robot} at {zenoh_log.dial_report(opts.zenoh_config, [endpoint(self.port, self.host)])}"
 
+        ids = {"expect_plant": self.expect_plant, "session_id": self.session_id}
         if opts.mode == "realtime":
-            return RealtimeZenohLink(session, self.keys, where=where, plant_timeout=opts.plant_timeout, stale_after=opts.stale_after)
-        return LockstepZenohLink(session, self.keys, where=where, timeout=max(2.0, opts.plant_timeout))
+            return RealtimeZenohLink(session, self.keys, where=where, plant_timeout=opts.plant_timeout, stale_after=opts.stale_after, period=opts.resolved_scenario().period, **ids)
+        return LockstepZenohLink(session, self.keys, where=where, timeout=max(2.0, opts.plant_timeout), **ids)
+
+    def _read_endpoint_file(self) -> None:
+        """Wait for the plant's endpoint file (``snpid plant --endpoint-out``) and take where it listens.
+
+        RunFailure if the plant reports that it could not start, or nothing comes within the
+        start-up timeout (the plant process died before it listened).
+        """
+        path = Path(self.options.endpoint_file)  # type: ignore[arg-type]
+        deadline = time.monotonic() + self.options.startup_timeout
+        while True:
+            try:
+                info = json.loads(path.read_text())
+                break
+            except (OSError, ValueError):
+                if self.stop.is_set():
+                    return
+                if time.monotonic() > deadline:
+                    raise StartupTimeout(f"the plant did not start: no endpoint in {path} within {self.options.startup_timeout:g} s") from None
+                time.sleep(0.02)
+        if info.get("error"):
+            raise StartupTimeout(f"the plant did not start: {info['error']}")
+        plant = parse_id(str(info.get("plant")))
+        if self.expect_plant is not None and plant != self.expect_plant:
+            raise RunFailure(f"the endpoint file {path} is plant {id_text(plant)}'s, not plant {id_text(self.expect_plant)}'s")
+        self.expect_plant = plant
+        found = re.fullmatch(r"tcp/(.+):(\d+)", str(info.get("endpoint")))
+        if not found:
+            raise RunFailure(f"the endpoint file {path} names no tcp endpoint: {info.get('endpoint')!r}")
+        self.host, self.port = found.group(1), int(found.group(2))
 
     # ---------------------------------------------------------------- run
     def run(self) -> dict[str, Any]:
@@ -116,15 +154,27 @@ class ControllerNode:
         counters: dict[str, Any] = {}
         plant_status = None
         wall0 = time.monotonic()
-        config = SessionConfig.client(opts.port, opts.host, listen_port=opts.listen_port, config_file=Path(opts.zenoh_config) if opts.zenoh_config else None)
-        try:
-            session = open_session(config)
-        except Exception as exc:  # noqa: BLE001 - a taken port, a bad config, missing TLS files: a result, not a traceback
-            reason = f"cannot open the Zenoh session: {' '.join(str(exc).split())[:300]}"
+        identity = {"session": {"controller": id_text(self.session_id), "plant": None if self.expect_plant is None else id_text(self.expect_plant), "robot": opts.robot}}
+
+        def failed_before_the_run(reason: str) -> dict[str, Any]:
             self._event("error", f"run failed: {reason}")
             counters["rejected"] = {}
             counters["security"] = zenoh_log.status()  # issue 18
-            return loop_results(opts, loop, scenario, latency=None, plant_status=None, timing={"wall_duration": time.monotonic() - wall0}, counters=counters, status="failed", reason=reason)
+            return loop_results(opts, loop, scenario, latency=None, plant_status=None, timing={"wall_duration": time.monotonic() - wall0}, counters=counters, status="failed", reason=reason, extra=identity)
+
+        if opts.endpoint_file is not None:
+            try:
+                self._read_endpoint_file()
+            except RunFailure as exc:
+                return failed_before_the_run(str(exc))
+            identity["session"]["plant"] = id_text(self.expect_plant)  # type: ignore[arg-type]
+            if self.stop.is_set():
+                return loop_results(opts, loop, scenario, latency=None, plant_status=None, timing={"wall_duration": time.monotonic() - wall0}, counters=counters, status="interrupted", reason=self.stop_reason or "stopped", extra=identity)
+        config = SessionConfig.client(self.port, self.host, listen_port=opts.listen_port, config_file=Path(opts.zenoh_config) if opts.zenoh_config else None)
+        try:
+            session = open_session(config)
+        except Exception as exc:  # noqa: BLE001 - a taken port, a bad config, missing TLS files: a result, not a traceback
+            return failed_before_the_run(f"cannot open the Zenoh session: {' '.join(str(exc).split())[:300]}")
         link = self.link(session)
         try:
             try:
@@ -138,25 +188,31 @@ class ControllerNode:
                     status, reason = "interrupted", self.stop_reason or "stopped"
             except StartupTimeout as exc:
                 status, reason = "failed", str(exc)
-            except PlantLost as exc:
+            except RunFailure as exc:  # plant lost, another plant, another controller in charge
                 status, reason = "failed", str(exc)
-                if self._report is not None:  # the timing up to the loss is still the run's
+                if self._report is not None:  # the timing up to the failure is still the run's
                     timing = self._report()
-                if self.stop.is_set():  # stopped by a signal, and the plant went down with it (a killed launcher TERMs both)
+                if self.stop.is_set() and isinstance(exc, PlantLost):  # stopped by a signal, and the plant went down with it (a killed launcher TERMs both)
                     status, reason = "interrupted", f"{self.stop_reason or 'stopped'} (then {exc})"
             finally:
                 link.halt()
-                if status != "failed" or "lost" not in (reason or ""):
+                if link.plant_id is not None and (status != "failed" or "lost" not in (reason or "")):
                     plant_status = link.status(timeout=1.0)
                 link.close()
         finally:
             session.close()
-        if status != "ok":
-            self._event("error" if status == "failed" else "warning", f"run {status}: {reason}")
-        timing["wall_duration"] = time.monotonic() - wall0
+        report = link.report()
+        # the verdict of loop_results may still turn an 'ok' into 'failed' (no samples, open loop, ...)
+        timing["controller_stall"] = report["stall"]
+        counters.update(report["counters"])
         counters["rejected"] = dict(link.rejected)
         counters["security"] = zenoh_log.status()  # refused dials and why, TLS refusals (issue 18)
-        return loop_results(opts, loop, scenario, latency=None, plant_status=plant_status, timing=timing, counters=counters, status=status, reason=reason)
+        timing["wall_duration"] = time.monotonic() - wall0
+        report["session"]["owner_at_end"] = None if plant_status is None else plant_status.get("owner")  # who the plant named in charge at the end
+        results = loop_results(opts, loop, scenario, latency=None, plant_status=plant_status, timing=timing, counters=counters, status=status, reason=reason, extra={"session": report["session"]})
+        if results["status"] != "ok":
+            self._event("error" if results["status"] == "failed" else "warning", f"run {results['status']}: {results['reason']}")
+        return results
 
     def _drive(self, loop: ControlLoop, link: ZenohLink, scenario: Scenario) -> dict[str, Any]:
         """The run itself: the driver on the mode's schedule; returns the schedule's timing report."""

@@ -20,6 +20,18 @@ from snpid.service.loop import ControlLoop, LoopConfig
 from snpid.service.scenarios import Scenario, get_scenario
 
 MODES = ("realtime", "lockstep", "inprocess")
+STALE_AFTER = 0.5  # s: the loop's default threshold of stale odometry
+
+
+def stale_after_for(delay: float, jitter: float = 0.0) -> float:
+    """The ``stale_after`` of a run with one-way ``delay`` and ``jitter`` injected (s).
+
+    Odometry is at least ``delay`` old when it arrives, ``jitter`` more at times: with the fixed
+    0.5 s a 600 ms link would be stale on every tick, the robot never commanded. Four times the
+    delay plus twice the jitter, never below the default. The one rule: ``snpid run`` (both
+    directions' largest delay and jitter) and ``snpid sweep`` (each cell's) use it.
+    """
+    return max(STALE_AFTER, 4.0 * (delay + 2.0 * jitter))
 
 
 @dataclass
@@ -48,6 +60,12 @@ class ControllerOptions:
         Where the plant is (see ``snpid.protocol.session``).
     startup_timeout : float
         Seconds to wait for the plant and its first odometry.
+    expect_plant : int or None
+        Drive only the plant with this id (``snpid run`` passes its own plant's); None: the one
+        plant found (two answering for the robot is a failure).
+    endpoint_file : str or None
+        Where the plant is, from the file a plant writes with ``--endpoint-out`` (waited for up
+        to ``startup_timeout``); replaces ``port``/``host``.
     plant_timeout : float
         No odometry for this long (s, real time) and the plant is declared lost.
     series : bool
@@ -61,7 +79,7 @@ class ControllerOptions:
     duration: float | None = None
     period: float | None = None
     geometry: str | None = None
-    stale_after: float = 0.5
+    stale_after: float = STALE_AFTER
     predictor: bool = False
     predict_delay: float | None = None
     mode: str = "realtime"
@@ -73,6 +91,8 @@ class ControllerOptions:
     startup_timeout: float = 10.0
     plant_timeout: float = 1.0
     series: bool = False
+    expect_plant: int | None = None
+    endpoint_file: str | None = None
 
     def validate(self) -> "ControllerOptions":
         """Raise ValueError naming the first bad value."""
@@ -91,6 +111,8 @@ class ControllerOptions:
         check_robot_id(self.robot)
         if not (0 < self.port < 65536):
             raise ValueError(f"--port must be 1-65535, got {self.port}")
+        if self.expect_plant is not None and not (isinstance(self.expect_plant, int) and 0 <= self.expect_plant < 2**64):
+            raise ValueError(f"--expect-plant must be a 64-bit id, got {self.expect_plant!r}")
         if self.listen_port is not None and not (isinstance(self.listen_port, int) and 0 < self.listen_port < 65536):
             raise ValueError(f"--listen-port must be 1-65535, got {self.listen_port}")
         get_scenario(self.scenario)  # raises for an unknown name or a bad CSV
@@ -160,6 +182,10 @@ class ControllerOptions:
             argv += ["--zenoh-config", self.zenoh_config]
         if self.series:
             argv += ["--series"]
+        if self.expect_plant is not None:
+            argv += ["--expect-plant", f"{self.expect_plant:016x}"]
+        if self.endpoint_file is not None:
+            argv += ["--endpoint-file", self.endpoint_file]
         return argv
 
     def params_json(self) -> str:
@@ -209,13 +235,23 @@ def loop_results(
     series: bool = False,
     extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The results object of a run from its loop, in any mode (schema ``snpid.results``)."""
-    from snpid.service.results import build_results
+    """The results object of a run from its loop, in any mode (schema ``snpid.results``).
+
+    A run that would be ``ok`` is judged by :func:`snpid.service.results.verdict` first: no
+    samples, non-finite metrics or an open loop make it ``failed``, with everything measured kept.
+    """
+    from snpid.service.metrics import diverged
+    from snpid.service.results import build_results, verdict
 
     all_timing = loop.timing()
     all_timing.update(timing)
     ctrl_counters = dict(loop.counters)
     ctrl_counters.update(counters or {})
+    metrics = loop.metrics()
+    if status == "ok":
+        reason = verdict(metrics, ctrl_counters, all_timing, scenario.period)
+        status = "ok" if reason is None else "failed"
+    metrics["diverged"] = diverged(metrics)
     plant_status = plant_status or {}
     if latency is None:  # the injected models, as the plant reports them
         params = plant_status.get("params", {})
@@ -226,7 +262,7 @@ def loop_results(
         controller={"name": options.controller, "seed": options.seed, "params": options.controller_params()},
         loop=loop_summary(options),
         latency=latency,
-        metrics=loop.metrics(),
+        metrics=metrics,
         timing=all_timing,
         counters={"controller": ctrl_counters, "plant": plant_status.get("counters", {"unavailable": True})},
         applied_delays=plant_status.get("latency", {}),

@@ -4,6 +4,7 @@ Schema ``snpid.results`` version 1 (``docs/results-schema.md`` documents every f
 
 ``schema``, ``schema_version``
 ``status``            ``"ok"``, ``"interrupted"`` (signal) or ``"failed"``; ``reason`` says why
+                      (:func:`verdict`: ``ok`` needs samples, finite metrics, a closed loop)
 ``mode``              ``inprocess`` | ``lockstep`` | ``realtime``
 ``scenario``          name, source, duration, period, geometry, u_limit
 ``controller``        name, seed, params (as used, after defaults and overrides)
@@ -35,6 +36,54 @@ from snpid.protocol.robot import AXES
 SCHEMA = "snpid.results"
 SCHEMA_VERSION = 1
 STATUSES = ("ok", "interrupted", "failed")
+# At most this fraction of a run's ticks may run open loop (stale odometry, a missed deadline,
+# another controller in charge) for the run to be called ok (docs/results-schema.md).
+OPEN_LOOP_MAX = 0.10
+
+
+def verdict(metrics: dict[str, Any], counters: dict[str, Any], timing: dict[str, Any], period: float) -> str | None:
+    """Why a run that went to its end may not be called ``ok`` (one line), or None: it may.
+
+    ``ok`` means the numbers came from the plant the run meant to drive with the loop closed:
+    at least one control tick and one tracking sample; finite RMS, MAD and largest error on every
+    axis; and at most ``OPEN_LOOP_MAX`` of the ticks open loop: stale odometry (the loop commands
+    zero), deadlines the controller missed, or ticks whose odometry named another controller in
+    charge. Ticks before the first odometry arrived (a lockstep run with a delay starts that
+    way; a real-time controller waits for it) do not count either way. A finite run that
+    diverged stays ``ok``: it is a valid measurement of a controller that failed, flagged by
+    ``metrics.diverged``; a run with nothing or infinity to show is not a measurement.
+
+    ``counters`` are the controller's; ``timing`` has ``odom_age`` (its ``n`` = ticks that had
+    odometry), and in real time ``deadline_misses`` and ``controller_stall``.
+    """
+    ticks = int(counters.get("ticks") or 0)
+    if ticks == 0:
+        return f"no control tick ran: the run is shorter than one period ({period:g} s)"
+    samples = int(metrics.get("samples") or 0)
+    if samples == 0:
+        return f"no odometry sample reached the controller in {ticks} ticks: the loop never closed (nothing to measure)"
+    bad = [f"{m}.{a}" for m in ("rms", "mad", "max_abs") for a in AXES if not _finite((metrics.get(m) or {}).get(a))]
+    if bad:
+        return f"the tracking metrics are not finite ({', '.join(bad)}): the reference or the pose ran out of floating-point range"
+    with_odometry = int((timing.get("odom_age") or {}).get("n") or ticks)
+    waiting = max(0, ticks - with_odometry)
+    stale = max(0, int(counters.get("stale_ticks") or 0) - waiting)
+    missed = int(timing.get("deadline_misses") or 0)
+    foreign = int(counters.get("not_in_charge_ticks") or 0)
+    total = ticks + missed - waiting
+    open_loop = stale + missed + foreign
+    if total > 0 and open_loop > OPEN_LOOP_MAX * total:
+        parts = [f"{n} {what}" for n, what in ((stale, "with stale odometry"), (missed, "deadlines missed"), (foreign, "with another controller in charge")) if n]
+        why = f"the loop was open for {open_loop} of {total} ticks ({100 * open_loop / total:.0f} % > {100 * OPEN_LOOP_MAX:.0f} %): {', '.join(parts)}"
+        stall = timing.get("controller_stall")
+        if missed and stall:
+            why += f"; the controller itself stalled {stall['longest']:.2f} s at t = {stall['at']:.2f} s (the plant kept publishing)"
+        return why
+    return None
+
+
+def _finite(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def package_versions() -> dict[str, str]:

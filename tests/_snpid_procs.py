@@ -31,6 +31,8 @@ from snpid.protocol.session import SessionConfig, endpoint
 
 KEYS = Keys("youbot")
 PY = sys.executable
+# The session id a test's foreign client commands as (after declaring its token: Client.declare_controller)
+FOREIGN_SESSION = 0xF0F0F0F0F0F0F0F0
 
 
 def plant_cmd(port: int, *args: str) -> list[str]:
@@ -167,8 +169,12 @@ class Client:
         client = cls(zenoh.open(conf))
         if watch:
             client._declared.append(client.session.declare_subscriber(KEYS.odometry, client._on_odom))
-            client._declared.append(client.session.liveliness().declare_subscriber(KEYS.alive_plant, client._on_token, history=True))
+            client._declared.append(client.session.liveliness().declare_subscriber(KEYS.alive_plants, client._on_token, history=True))
         return client
+
+    def declare_controller(self, session: int = FOREIGN_SESSION) -> None:
+        """Declare a controller session's liveliness token: what a plant requires before it takes a command or a step."""
+        self._declared.append(self.session.liveliness().declare_token(KEYS.alive_controller(session)))
 
     def _on_odom(self, sample: Any) -> None:
         with self.lock:
@@ -237,8 +243,8 @@ def clients() -> Iterator[Callable[..., Client]]:
             pass
 
 
-def command(seq: int, wheels: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)) -> bytes:
-    return msg.encode(msg.WheelCommand(seq=seq, sent=time.monotonic(), wheels=wheels))
+def command(seq: int, wheels: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0), session: int = FOREIGN_SESSION) -> bytes:
+    return msg.encode(msg.WheelCommand(seq=seq, sent=time.monotonic(), wheels=wheels, session=session))
 
 
 def rerun_verify(path: Path) -> subprocess.CompletedProcess:

@@ -23,7 +23,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from _snpid_procs import KEYS, clients, command, controller_cmd, plant_cmd, procs, wait_for  # noqa: F401 - fixtures
+from _snpid_procs import FOREIGN_SESSION, KEYS, clients, command, controller_cmd, plant_cmd, procs, wait_for  # noqa: F401 - fixtures
 from snpid.protocol import messages as msg
 from snpid.protocol.robot import PRESETS
 
@@ -33,12 +33,12 @@ LIMIT = PRESETS["youbot"].wheel_limit
 HANG = 20.0
 NAN, INF = float("nan"), float("inf")
 
-CMD = {"v": 1, "type": "wheel_cmd", "seq": 7, "sent": 1.0, "wheels": [0.1, 0.2, 0.3, 0.4], "twist": None}
+CMD = {"v": 2, "type": "wheel_cmd", "seq": 7, "session": FOREIGN_SESSION, "sent": 1.0, "wheels": [0.1, 0.2, 0.3, 0.4], "twist": None}
 ODOM = {
-    "v": 1, "type": "odometry", "seq": 7, "sent": 1.0, "sampled": 1.0, "pose": [0.0, 0.0, 0.0],
+    "v": 2, "type": "odometry", "seq": 7, "plant": 1, "owner": None, "sent": 1.0, "sampled": 1.0, "pose": [0.0, 0.0, 0.0],
     "wheel_angles": [0.0] * 4, "wheel_velocities": [0.0] * 4, "cmd_seq": -1, "cmd_sent": None, "cmd_applied": None, "flags": 0,
 }
-STEP = {"v": 1, "type": "step", "seq": 1, "t": 0.0, "until": 0.05, "command": None}
+STEP = {"v": 2, "type": "step", "seq": 1, "session": FOREIGN_SESSION, "t": 0.0, "until": 0.05, "command": None}
 HYPOTHESIS = settings(max_examples=60, deadline=None, database=None, derandomize=True, suppress_health_check=list(HealthCheck))
 
 
@@ -77,8 +77,9 @@ def corpus(base: dict, vector: str, number: str) -> list[bytes]:
     """One payload per error class at least, built from a valid message ``base``."""
     return framing(base) + [
         with_(base, **{vector: [0.0] * 300}),  # oversized array
-        with_(base, v=2),
-        with_(base, v="1"),
+        with_(base, v=1),  # the schema before identities
+        with_(base, v=3),
+        with_(base, v="2"),
         with_(base, type="status"),
         with_(base, **{vector: "abc"}),
         with_(base, **{number: "1.0"}),
@@ -100,12 +101,12 @@ def bad_payloads(base: dict) -> st.SearchStrategy[bytes]:
     vectors = [k for k, v in base.items() if isinstance(v, list)]
     junk = st.one_of(st.text(max_size=6), st.binary(max_size=6), st.booleans(), st.none(), st.lists(st.integers(-3, 3), max_size=5), st.dictionaries(st.text(max_size=3), st.integers(-9, 9), max_size=2))
     nonfinite = st.sampled_from([NAN, INF, -INF])
-    ints = [k for k in ("seq", "flags", "cmd_seq") if k in base]
+    ints = [k for k in ("seq", "flags", "cmd_seq", "session", "plant") if k in base]
     strategies = [
         st.binary(max_size=300),
         st.integers(0, len(valid) - 1).map(lambda n: valid[:n]),
         st.tuples(st.sampled_from(keys), junk).map(lambda kv: with_(base, **{kv[0]: kv[1]})),
-        st.one_of(st.integers(-(2**63), 2**64 - 1).filter(lambda v: v != 1), st.text(max_size=3), st.just(True), st.floats(allow_nan=True)).map(lambda v: with_(base, v=v)),
+        st.one_of(st.integers(-(2**63), 2**64 - 1).filter(lambda v: v != msg.SCHEMA_VERSION), st.text(max_size=3), st.just(True), st.floats(allow_nan=True)).map(lambda v: with_(base, v=v)),
         st.sampled_from(["wheel_cmd", "odometry", "step", "step_reply", "status", ""]).map(lambda t: with_(base, type=t)),
         st.tuples(st.sampled_from(numeric), nonfinite).map(lambda kv: with_(base, **{kv[0]: kv[1]})),
         st.tuples(st.sampled_from(ints), st.integers(min_value=-(2**63), max_value=-2)).map(lambda kv: with_(base, **{kv[0]: kv[1]})),
@@ -181,8 +182,11 @@ def test_malformed_messages_during_a_run_are_counted_by_code_and_never_reach_a_w
     # valid for the decoder, but a finite twist that overflows the kinematics: the plant rejects it
     foreign.put(KEYS.wheel_cmd, with_(CMD, seq=2**62, wheels=None, twist=[1e308, 1e308, 1e308]))
     cmd_tally["out_of_range"] += 1
-    # a replayed (old) command: dropped by seq, not applied
-    foreign.put(KEYS.wheel_cmd, command(0, (LIMIT, LIMIT, LIMIT, LIMIT)))
+    # a command of a session that holds no token: refused whatever its seq (no_token)
+    foreign.put(KEYS.wheel_cmd, command(2**62, (LIMIT, LIMIT, LIMIT, LIMIT)))
+    # a replayed (old) command of the controller in charge, its session forged: dropped by seq, not applied
+    owner = int(foreign.status()["owner"], 16)
+    foreign.put(KEYS.wheel_cmd, command(0, (LIMIT, LIMIT, LIMIT, LIMIT), session=owner))
 
     # the queryables: status/reset take no payload (a real-time plant has no step queryable: see the next test)
     for key, payload, expected in [
@@ -198,7 +202,7 @@ def test_malformed_messages_during_a_run_are_counted_by_code_and_never_reach_a_w
     st_ = wait_for(lambda: (lambda s: s if s and s["counters"]["rejected"] == expected_cmd else None)(foreign.status(timeout=1.0)), 10.0, f"the plant to count {expected_cmd}", procs)
     wheels_are_safe(st_)
     assert st_["counters"]["rejected_total"] == sum(cmd_tally.values())
-    assert st_["counters"]["stale"] >= 1 and st_["counters"]["resets"] == 0
+    assert st_["counters"]["stale"] >= 1 and st_["counters"]["no_token"] >= 1 and st_["counters"]["resets"] == 0
     assert st_["node"]["query_rejected"] == {"status": 1, "reset": 2}
 
     # valid traffic goes on after the attack: the plant keeps applying the controller's commands
@@ -224,7 +228,9 @@ def test_malformed_messages_during_a_run_are_counted_by_code_and_never_reach_a_w
 def test_bad_step_requests_get_a_coded_error_and_valid_steps_go_on(procs, clients, free_port) -> None:
     procs.start("plant", plant_cmd(free_port, "--mode", "lockstep"))
     foreign = clients(free_port)
+    foreign.declare_controller()  # a plant takes steps only from a session with a token
     wait_for(foreign.plant_alive.is_set, HANG, "the lockstep plant", procs)
+    wait_for(lambda: (lambda s: s and s["controllers"] == [f"{FOREIGN_SESSION:016x}"])(foreign.status(timeout=1.0)), HANG, "the plant to see our token", procs)
     tally: Counter = Counter()
 
     def step(payload: bytes) -> tuple[str, str]:
@@ -246,9 +252,10 @@ def test_bad_step_requests_get_a_coded_error_and_valid_steps_go_on(procs, client
         with_(STEP, command={**CMD, "wheels": [NAN, 0.0, 0.0, 0.0]}),
         with_(STEP, command={**CMD, "v": 9}),
         with_(STEP, until=1e7),  # well-formed, but would keep the plant integrating for hours
+        with_(STEP, command={**CMD, "session": FOREIGN_SESSION + 1}),  # another session's command
     ]
     for payload in corpus_steps:
-        code = code_of(msg.decode_step_request, payload) or "out_of_range"
+        code = code_of(msg.decode_step_request, payload) or "too_long"
         expect(payload, code)
 
     @HYPOTHESIS

@@ -9,6 +9,7 @@ bounds that only guard against hangs.
 from __future__ import annotations
 
 import json
+import re
 import signal
 import time
 from pathlib import Path
@@ -101,7 +102,7 @@ def test_plant_lost_standalone_controller_writes_results_and_telemetry(how, proc
     # the mechanism, not the clock: kill -> the token drops at once; freeze -> the plant timeout
     # (0.25 s stale + 0.5 s), never Zenoh's 10 s lease
     if how == "kill":
-        assert "liveliness token snpid/youbot/alive/plant dropped" in res["reason"], res["reason"]
+        assert re.search(r"liveliness token snpid/youbot/alive/plant/[0-9a-f]{16} dropped", res["reason"]), res["reason"]
     else:
         assert "no odometry for" in res["reason"] and "plant timeout 0.5 s" in res["reason"], res["reason"]
     assert f"run failed: {res['reason']}" in ctrl.stderr()

@@ -7,6 +7,7 @@ statistical or generous: wall-clock behaviour is measured, not asserted tight.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import signal
@@ -37,6 +38,7 @@ pytestmark = pytest.mark.integration
 KIN = MecanumKinematics(PRESETS["youbot"])
 KEYS = Keys("youbot")
 START_TIMEOUT = 20.0
+SESSION = 0x5E55_1000_0000_0001  # the test client's controller session (its token is declared in _connect)
 
 
 @dataclass
@@ -67,7 +69,7 @@ class Plant:
     def command(self, wheels=None, twist=None) -> int:
         seq = self._seq
         self._seq += 1
-        self.publish(msg.encode(msg.WheelCommand(seq=seq, sent=time.monotonic(), wheels=wheels, twist=twist)))
+        self.publish(msg.encode(msg.WheelCommand(seq=seq, sent=time.monotonic(), wheels=wheels, twist=twist, session=SESSION)))
         return seq
 
     def query(self, key: str, payload: bytes | None = None, timeout: float = 5.0) -> Any:
@@ -145,8 +147,10 @@ def _connect(plant: Plant) -> None:
             plant.odometry.append((o, t_rx))
 
     plant._declared.append(plant.session.declare_subscriber(KEYS.odometry, on_odom))
-    plant._declared.append(plant.session.liveliness().declare_subscriber(KEYS.alive_plant, on_token, history=True))
+    plant._declared.append(plant.session.liveliness().declare_token(KEYS.alive_controller(SESSION)))  # a plant takes commands only from a session with a token
+    plant._declared.append(plant.session.liveliness().declare_subscriber(KEYS.alive_plants, on_token, history=True))
     plant.wait_for(alive.is_set, START_TIMEOUT, "the plant's liveliness token")
+    plant.wait_for(lambda: plant.status()["controllers"] == [f"{SESSION:016x}"], START_TIMEOUT, "the plant to see the test's controller token")
 
 
 def _pump(plant: Plant, duration: float, rate: float, **cmd: Any) -> list[int]:
@@ -273,7 +277,7 @@ def test_watchdog_stops_the_wheels_and_flags_timeout(start_plant) -> None:
 # ----------------------------------------------------------------------------- bad input
 def test_bad_payloads_are_counted_and_ignored_while_valid_traffic_continues(start_plant) -> None:
     plant = start_plant("--watchdog", "0")
-    good = {"v": 1, "type": "wheel_cmd", "seq": 0, "sent": 0.0, "wheels": [1.0, 1.0, 1.0, 1.0], "twist": None}
+    good = {"v": 2, "type": "wheel_cmd", "seq": 0, "session": SESSION, "sent": 0.0, "wheels": [1.0, 1.0, 1.0, 1.0], "twist": None}
     bad = [
         (b"\x00\xffnot msgpack at all", "malformed"),
         (msgpack.packb({**good, "v": 99}), "version"),
@@ -332,11 +336,11 @@ LOCKSTEP_ARGS = (
 
 def _lockstep_requests(steps: int = 60) -> list[msg.StepRequest]:
     T = 0.05
-    reqs = [msg.StepRequest(0, 0.0, 0.0, None)]
+    reqs = [msg.StepRequest(0, 0.0, 0.0, None, session=SESSION)]
     for k in range(steps):
         t = k * T
         w = KIN.wheels_from_twist(0.2 * math.sin(t), 0.1, 0.3 * math.cos(t))
-        reqs.append(msg.StepRequest(k + 1, t, (k + 1) * T, msg.WheelCommand(k, t, w)))
+        reqs.append(msg.StepRequest(k + 1, t, (k + 1) * T, msg.WheelCommand(k, t, w, session=SESSION), session=SESSION))
     return reqs
 
 
@@ -354,9 +358,12 @@ def test_lockstep_is_deterministic_across_runs_and_equals_the_in_process_model(s
             assert kind == "ok", payload
             out.append(payload)
         replies[plant.port] = out
+    # the same options in process give the same bytes (the plant's id aside: each process has its own)
+    ids = {a.port: int(a.status()["plant"], 16), b.port: int(b.status()["plant"], 16)}
+    assert ids[a.port] != ids[b.port]
+    replies[b.port] = [msg.encode(dataclasses.replace(r, plant=ids[a.port], odometry=tuple(dataclasses.replace(o, plant=ids[a.port]) for o in r.odometry))) for r in map(msg.decode_step_reply, replies[b.port])]
     assert replies[a.port] == replies[b.port]  # bit for bit
-    # the same options in process give the same bytes
-    model = build_plant(parse_args(list(LOCKSTEP_ARGS)), t0=0.0)
+    model = build_plant(parse_args(list(LOCKSTEP_ARGS)), t0=0.0, plant_id=ids[a.port])
     local = [msg.encode(model.lockstep_step(r)) for r in requests]
     assert local == replies[a.port]
     decoded = [msg.decode_step_reply(p) for p in replies[a.port]]
@@ -371,10 +378,10 @@ def test_lockstep_is_deterministic_across_runs_and_equals_the_in_process_model(s
 
 def test_lockstep_rejects_bad_steps_and_ignores_topic_commands(start_plant) -> None:
     plant = start_plant("--mode", "lockstep")
-    for payload in (b"garbage", msg.encode(msg.WheelCommand(0, 0.0, (0.0,) * 4)), msgpack.packb({"v": 1, "type": "step", "seq": 0, "t": 1.0, "until": 0.5, "command": None})):
+    for payload in (b"garbage", msg.encode(msg.WheelCommand(0, 0.0, (0.0,) * 4)), msgpack.packb({"v": 2, "type": "step", "seq": 0, "session": SESSION, "t": 1.0, "until": 0.5, "command": None})):
         kind, text = plant.query(KEYS.step, payload)
         assert kind == "err", text
-    kind, _ = plant.query(KEYS.step, msg.encode(msg.StepRequest(0, 0.0, 0.0, None)))
+    kind, _ = plant.query(KEYS.step, msg.encode(msg.StepRequest(0, 0.0, 0.0, None, session=SESSION)))
     assert kind == "ok"
     plant.command(wheels=(1.0,) * 4)
     plant.wait_for(lambda: plant.status()["node"]["counters"].get("ignored_cmd", 0) == 1, 5.0, "the topic command counted")
@@ -386,7 +393,7 @@ def test_lockstep_rejects_bad_steps_and_ignores_topic_commands(start_plant) -> N
 def test_realtime_plant_refuses_steps(start_plant) -> None:
     plant = start_plant()
     # a realtime plant declares no step queryable: a get finds nobody
-    replies = list(plant.session.get(KEYS.step, payload=msg.encode(msg.StepRequest(0, 0.0, 0.0, None)), timeout=0.5))
+    replies = list(plant.session.get(KEYS.step, payload=msg.encode(msg.StepRequest(0, 0.0, 0.0, None, session=SESSION)), timeout=0.5))
     assert replies == []
 
 

@@ -58,7 +58,8 @@ def test_lockstep_over_zenoh_equals_the_in_process_run(impairment, free_port, su
         for axis in ("x", "y", "theta"):
             assert net["metrics"][measure][axis] == pytest.approx(local["metrics"][measure][axis], abs=1e-12)
     # the whole loop matched, not only the poses: every count and every measured time (simulated, exact)
-    assert {k: v for k, v in net["counters"]["controller"].items() if k not in ("rejected", "security")} == local["counters"]["controller"]  # the link's own counters only exist over a network
+    link_only = ("rejected", "security", "foreign_plant", "inbox_dropped", "not_in_charge_ticks", "stalls")  # the link's own counters only exist over a network
+    assert {k: v for k, v in net["counters"]["controller"].items() if k not in link_only} == local["counters"]["controller"]
     for key in ("odom_age", "command_latency", "odom_transport"):
         assert net["timing"][key] == local["timing"][key], key
     assert net["timing"]["odom_transport"]["max"] == 0.0  # no transport in simulated time: received = delivered
