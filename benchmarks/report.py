@@ -215,6 +215,18 @@ def targets_lines(t: list[dict[str, Any]]) -> list[str]:
     return _table(["target", "goal", "measured", "met"], rows)
 
 
+def flood_lines(s: dict[str, Any]) -> list[str]:
+    m = s["method"]
+    out = [f"A plant process in real time; {m['flooders']} flooder processes publish `\\xc1` on `wheel_cmd` at each offered rate for {m['seconds_per_rate']:g} s (the last row unpaced); on time: {m['on_time']}.", ""]
+    rows = []
+    for r in s["rates"]:
+        rows.append([f"{r['offered_per_s']:,.0f}", f"{r['taken_per_s']:,.0f}", f"{r['odometry_received']} / {r['odometry_expected']:.0f}", _f(r["gap_ms"].get("max"), "{:.1f}"), _f(r["lateness_ms"].get("p99"), "{:.2f}"), f"{r['plant_rss_growth_mb']:+.1f}", f"{100 * r['plant_cpu_share']:.0f} %", "yes" if r["on_time"] else "no"])
+    out += _table(["offered msg/s", "taken by the plant msg/s", "odometry", "gap max ms", "lateness p99 ms", "plant RSS MB", "plant CPU", "on time"], rows)
+    best = s.get("largest_on_time_per_s")
+    out += ["", f"Largest offered rate with the odometry on time: {'none' if best is None else f'{best:,.0f} msg/s'}."]
+    return out
+
+
 def render(report: dict[str, Any]) -> str:
     lines = [f"# snpid benchmarks ({'quick' if report.get('quick') else 'full'} run, {report.get('started')})", "", f"Command: `{report.get('command')}`", ""]
     lines += ["## Machine", ""] + machine_lines(report["machine"]) + [""]
@@ -228,6 +240,7 @@ def render(report: dict[str, Any]) -> str:
         ("transport", "4. Transport", transport_lines),
         ("long", "5. Memory", memory_lines),
         ("whatif", "6. What-if: measured gains of possible changes", whatif_lines),
+        ("flood", "7. Flood", flood_lines),
     ):
         if key in sections and "error" not in sections[key]:
             lines += [f"## {title}", ""] + fn(sections[key]) + [""]

@@ -1,6 +1,6 @@
 """Run the snpid benchmark suite and write ``report.json`` and ``report.md``.
 
-    python -m benchmarks [--quick] [--out benchmarks/results] [--only step,sim,whatif,transport,long]
+    python -m benchmarks [--quick] [--out benchmarks/results] [--only step,sim,whatif,transport,long,flood]
     python benchmarks/run.py [--quick] ...
 
 Sections (docs/benchmarks.md describes the method):
@@ -14,7 +14,9 @@ Sections (docs/benchmarks.md describes the method):
   throughput across two processes;
 * ``long``: real-time loop quality (DeadlineScheduler vs naive sleep loops at
   20 Hz and 200 Hz) and the memory of a real plant + controller run, all
-  concurrently; 300 s (20 s with ``--quick``).
+  concurrently; 300 s (20 s with ``--quick``);
+* ``flood``: the largest garbage rate on ``wheel_cmd`` the plant sustains with its
+  odometry on time (a ladder of offered rates from flooder processes).
 
 The full run takes about 8 minutes, ``--quick`` about 1.5. The machine is
 shared and noisy: numbers are medians and percentiles of interleaved
@@ -41,7 +43,7 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 from benchmarks.common import machine  # noqa: E402
 from benchmarks.report import render  # noqa: E402
 
-SECTIONS = ("step", "sim", "whatif", "transport", "long")
+SECTIONS = ("step", "sim", "whatif", "transport", "long", "flood")
 DEFAULT_OUT = Path(__file__).resolve().parent / "results"
 
 
@@ -93,6 +95,10 @@ def _targets(sections: dict[str, Any]) -> list[dict[str, Any]]:
                 "measured": f"controller {c.get('slope_kib_per_min', float('nan')):.0f} KiB/min ({c.get('slope_bytes_per_tick', float('nan')):.0f} B/tick), plant {p.get('slope_kib_per_min', float('nan')):.0f} KiB/min",
                 "met": None,
             })
+    fl = sections.get("flood", {})
+    if "rates" in fl:
+        best = fl.get("largest_on_time_per_s")
+        out.append({"what": "garbage on wheel_cmd the plant sustains with its odometry on time (offered by flooder processes on the same 2 cores)", "target": "a flood cannot stop the odometry (bounded inboxes)", "measured": "none of the rates tried" if best is None else f"{best:,.0f} msg/s offered", "met": None})
     return out
 
 
@@ -149,6 +155,10 @@ def main(argv: list[str] | None = None) -> int:
                 from benchmarks import bench_transport
 
                 res = bench_transport.run(ns.quick, log, work)
+            elif name == "flood":
+                from benchmarks import bench_flood
+
+                res = bench_flood.run(ns.quick, log, work)
             else:
                 from benchmarks import bench_longrun
 

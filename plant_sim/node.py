@@ -60,7 +60,7 @@ from snpid.protocol import zenoh_log
 from snpid.protocol.keys import Keys, id_of_key, id_text, new_id
 from snpid.protocol.options import UsageError, one_line, run_cli, with_options
 from snpid.protocol.ratelimit import RateLimitedLog
-from snpid.protocol.session import bound_endpoints, endpoint
+from snpid.protocol.session import SWITCH_INTERVAL, bound_endpoints, endpoint
 
 from .options import PLANT_OPTIONS, PLANT_PROCESS_OPTIONS, PLANT_SESSION_OPTIONS, PlantOptions, build_plant, plant_options
 from .youbot import StepRefused
@@ -133,8 +133,7 @@ class PlantNode:
         except msg.MessageError as err:
             with self._rx_lock:
                 self._rx_rejected[err.code] += 1
-            self._badlog(f"wheel_cmd:{err.code}", f"rejected wheel command ({err.code}): {err}")
-            self._wakeup()
+            self._badlog(f"wheel_cmd:{err.code}", lambda: f"rejected wheel command ({err.code}): {err}")
             return
         self._put(self._cmds, "wheel_cmd", (cmd, t_rx))
 
@@ -424,7 +423,8 @@ def run_plant(options: PlantOptions, stop_event: threading.Event | None = None) 
     """
     node = PlantNode(options, stop_event)
     previous: dict[int, Any] = {}
-    if threading.current_thread() is threading.main_thread():
+    if threading.current_thread() is threading.main_thread():  # this process is the plant's
+        sys.setswitchinterval(SWITCH_INTERVAL)  # the odometry's thread gets the GIL back soon from the callbacks
 
         def on_signal(signum: int, _frame: Any) -> None:
             node.request_stop(f"{signal.Signals(signum).name} received")

@@ -42,7 +42,7 @@ from .youbot import YoubotPlant
 MODES = ("realtime", "lockstep")
 LOG_LEVELS = ("debug", "info", "warning", "error")
 # The fastest odometry a plant publishes: 1 kHz, the youBot's EtherCAT cycle. It bounds what one
-# lockstep step may span (snpid.protocol.messages.max_step_span: 0.119 s at 1 kHz, 5.95 s at 20 Hz).
+# lockstep step may span (snpid.protocol.messages.max_step_span: 0.108 s at 1 kHz, 5.4 s at 20 Hz).
 MAX_ODOM_RATE = 1000.0
 
 

@@ -419,11 +419,16 @@ def encode(msg: WheelCommand | Odometry | StepRequest | StepReply) -> bytes:
 
 
 # ----------------------------------------------------------------------------- decoding
+_MAP_MARKERS = frozenset([*range(0x80, 0x90), 0xDE, 0xDF])  # msgpack fixmap, map 16, map 32
+
+
 def _unpack(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise MalformedMessage(f"payload must be bytes, got {type(payload).__name__}")
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise OversizedMessage(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    if not payload or payload[0] not in _MAP_MARKERS:  # not a map: refused before msgpack is asked (a flood is mostly this)
+        raise MalformedMessage("not a msgpack map" if payload else "empty payload")
     try:
         obj = msgpack.unpackb(
             bytes(payload),

@@ -10,6 +10,7 @@ lines, and the counts (``counts``) are exact whatever was written.
 from __future__ import annotations
 
 import logging
+from typing import Callable
 
 
 class RateLimitedLog:
@@ -25,12 +26,18 @@ class RateLimitedLog:
         """Whether the ``n``-th occurrence (from 1) of a key is written."""
         return n <= self.first or n % self.every == 0
 
-    def __call__(self, key: str, text: str) -> bool:
-        """Count one occurrence of ``key``; log ``text`` if the rule says so. Returns whether it was logged."""
+    def __call__(self, key: str, text: str | Callable[[], str]) -> bool:
+        """Count one occurrence of ``key``; log ``text`` if the rule says so. Returns whether it was logged.
+
+        ``text`` may be a callable, called only for the lines written: under a flood, formatting
+        every message would cost more than rejecting it.
+        """
         n = self.counts.get(key, 0) + 1
         self.counts[key] = n
         if not self.logs(n):
             return False
+        if callable(text):
+            text = text()
         more = f"; from now on one in {self.every} is logged" if n == self.first else ""
         self.logger.warning("%s (#%d%s)", text, n, more)
         return True

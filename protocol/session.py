@@ -29,6 +29,11 @@ if TYPE_CHECKING:  # Zenoh is imported by the functions that need it: the in-pro
 
 LOOPBACK = "127.0.0.1"
 DEFAULT_PORT = 7447  # the plant's Zenoh TCP port unless told otherwise
+# Both peers decode what arrives on Zenoh's callback threads, holding the GIL (under a flood: all
+# the time); the thread that publishes the odometry or runs the control tick gets it back within
+# Python's switch interval. Each process sets it to this, not Python's 5 ms
+# (benchmarks/bench_flood.py: odometry lateness p99 under an unpaced flood 57 -> 13 ms, one run each).
+SWITCH_INTERVAL = 0.001  # s (sys.setswitchinterval)
 
 
 @dataclass(frozen=True, slots=True)

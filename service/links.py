@@ -193,7 +193,7 @@ class ZenohLink:
     def _reject(self, what: str, err: msg.MessageError) -> None:
         with self._lock:
             self.rejected[err.code] = self.rejected.get(err.code, 0) + 1
-        self._badlog(f"{what}:{err.code}", f"rejected {what} ({err.code}): {err}")
+        self._badlog(f"{what}:{err.code}", lambda: f"rejected {what} ({err.code}): {err}")
 
     # ---------------------------------------------------------------- stalls of our own
     def _note_stall(self, now: float, behind: float) -> None:
@@ -302,7 +302,7 @@ class RealtimeZenohLink(ZenohLink):
         if plant is not None and odom.plant != plant:
             with self._lock:
                 self.counters["foreign_plant"] += 1
-            self._badlog("odometry:foreign_plant", f"dropped odometry of plant {id_text(odom.plant)}: this run drives plant {id_text(plant)}")
+            self._badlog("odometry:foreign_plant", lambda: f"dropped odometry of plant {id_text(odom.plant)}: this run drives plant {id_text(plant)}")
             return
         inbox = self._inbox
         if len(inbox) >= inbox.maxlen:  # type: ignore[operator]

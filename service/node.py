@@ -31,6 +31,7 @@ import json
 import logging
 import re
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -38,7 +39,7 @@ from typing import Any, Callable
 
 from snpid.protocol import zenoh_log
 from snpid.protocol.keys import Keys, id_text, new_id, parse_id
-from snpid.protocol.session import SessionConfig, endpoint, open_session
+from snpid.protocol.session import SWITCH_INTERVAL, SessionConfig, endpoint, open_session
 from snpid.service.driver import PlantLost, RunFailure, StartupTimeout, drive
 from snpid.service.links import LockstepZenohLink, RealtimeZenohLink, ZenohLink
 from snpid.service.loop import ControlLoop
@@ -253,6 +254,7 @@ def install_signal_handlers(node: ControllerNode) -> None:
     Also wires Zenoh's log (``RUST_LOG``, refusals counted): this is the controller process's start.
     """
     zenoh_log.install(node.options.zenoh_config)  # issue 18
+    sys.setswitchinterval(SWITCH_INTERVAL)  # the tick gets the GIL back soon from Zenoh's callbacks, as in the plant
 
     def handler(signum: int, _frame: Any) -> None:
         node.stop_reason = f"{signal.Signals(signum).name} received"

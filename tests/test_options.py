@@ -165,13 +165,14 @@ _models = st.builds(
     seed=st.integers(0, 2**31),
     mode=st.sampled_from(["realtime", "lockstep"]),
     geometry=st.sampled_from(sorted(PRESETS)),
-    port=st.integers(1, 65535),
+    port=st.integers(0, 65535),
+    plant_id=st.one_of(st.none(), st.integers(0, 2**64 - 1)),
 )
-def test_to_argv_parses_back_to_the_same_options(cmd, odom, wheel_limit, motor_lag, noise, flags, watchdog, odom_rate, pose, seed, mode, geometry, port) -> None:
+def test_to_argv_parses_back_to_the_same_options(cmd, odom, wheel_limit, motor_lag, noise, flags, watchdog, odom_rate, pose, seed, mode, geometry, port, plant_id) -> None:
     options = PlantOptions(
         port=port, geometry=geometry, wheel_limit=wheel_limit, motor_lag=motor_lag, odom_noise=noise[0], odom_noise_theta=noise[1],
         quantize_rpm=flags[0], encoder_ticks=flags[1], watchdog=watchdog, odom_rate=odom_rate, cmd_latency=cmd, odom_latency=odom,
-        seed=seed, mode=mode, initial_pose=pose, status_out=Path("/tmp/x y/status.json"),
+        seed=seed, mode=mode, initial_pose=pose, status_out=Path("/tmp/x y/status.json"), plant_id=plant_id, endpoint_out=Path("/tmp/x y/endpoint.json"),
     )
     assert parse_args(options.to_argv()) == options
 
