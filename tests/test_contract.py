@@ -207,7 +207,8 @@ def test_5_a_run_without_a_closed_loop_fails_with_the_reason_and_keeps_what_it_m
     code, res = _run(procs, "stale", "sinusoid", "-c", "pid", "--duration", "3", "--latency", "600ms", "--stale-after", "0.5s")
     assert code == 1 and res["status"] == "failed" and res["loop"]["stale_after"] == 0.5
     ticks = res["counters"]["controller"]["ticks"]
-    assert res["reason"].startswith(f"the loop was open for {ticks} of {ticks} ticks (100 % > 10 %): {ticks} with stale odometry"), res["reason"]
+    every = ticks + res["timing"]["deadline_misses"]  # a stall of the shared machine may skip a deadline: open loop too
+    assert res["reason"].startswith(f"the loop was open for {every} of {every} ticks (100 % > 10 %): {ticks} with stale odometry"), res["reason"]
     assert res["metrics"]["samples"] > 0 and res["timing"]["odom_age"]["n"] == ticks  # what was measured is kept
 
     code, res = _run(procs, "scaled", "sinusoid", "-c", "pid", "--mode", "lockstep", "--duration", "3", "--latency", "600ms")
