@@ -301,17 +301,10 @@ class MessageSpec:
 
     def __init__(self, type: str, cls: type, fields: tuple[Field, ...], check: Callable[[Any], None] | None = None) -> None:
         self.type, self.cls, self.fields, self.check = type, cls, fields, check
-        self._encoders = tuple((f.name, f.kind.encode) for f in fields)
+        self.to_map = _map_builder(self)
         # decoded values go straight to their place in the class's (positional) signature
         order = [f.name for f in dataclasses.fields(cls)]
         self._decoders = tuple((order.index(f.name), f.name, f.kind.decode) for f in fields)
-
-    def to_map(self, message: Any) -> dict[str, Any]:
-        body: dict[str, Any] = {"v": SCHEMA_VERSION, "type": self.type}
-        for name, enc in self._encoders:
-            value = getattr(message, name)
-            body[name] = value if enc is None else enc(value)
-        return body
 
     def from_map(self, obj: dict[str, Any]) -> Any:
         _check_header(obj, self.type)
@@ -326,6 +319,22 @@ class MessageSpec:
         if self.check is not None:
             self.check(message)
         return message
+
+
+def _map_builder(spec: MessageSpec) -> Callable[[Any], dict[str, Any]]:
+    """``message -> map`` for ``spec``, written from its table as one dict display (as ``dataclasses``
+    writes ``__init__``): a message is encoded per tick, and a loop over the fields costs twice as much."""
+    env: dict[str, Any] = {"V": SCHEMA_VERSION, "T": spec.type}
+    items = []
+    for i, f in enumerate(spec.fields):
+        if f.kind.encode is None:  # msgpack takes ints, floats, None and tuples as they are
+            items.append(f"{f.name!r}: m.{f.name}")
+        else:
+            env[f"e{i}"] = f.kind.encode
+            items.append(f"{f.name!r}: e{i}(m.{f.name})")
+    source = f"def to_map(m):\n    return {{'v': V, 'type': T, {', '.join(items)}}}\n"
+    exec(source, env)  # noqa: S102 - the source is built from the tables above, nothing else
+    return env["to_map"]
 
 
 def _step_rules(step: StepRequest) -> None:
