@@ -147,6 +147,7 @@ class ZenohLink:
                 return
             if self.ready():
                 self._adopt(self._candidate())  # type: ignore[arg-type]
+                self._until_known(max(deadline, time.monotonic() + 2.0), should_stop)
                 return
             time.sleep(0.01)
         candidate = self._candidate()
@@ -154,6 +155,20 @@ class ZenohLink:
             which = f"plant {id_text(self.expect_plant)}'s liveliness token {self.keys.alive_plant(self.expect_plant)}" if self.expect_plant is not None else f"liveliness token {self.keys.alive_plants}"
             raise StartupTimeout(f"no plant found ({self.describe()}): {which} not seen within {timeout:g} s")
         raise StartupTimeout(f"plant {id_text(candidate)} {self.describe()} is alive but sent no odometry within {timeout:g} s")
+
+    def _until_known(self, deadline: float, should_stop: Callable[[], bool]) -> None:
+        """Until the plant lists this session's token (``status.controllers``): it takes commands
+        only from a session whose token it has seen, and Zenoh does not deliver our token to it
+        before our first command or step (measured: a step refused ``no_token`` 13 ms after start,
+        both cores busy). StartupTimeout if it does not within ``deadline``."""
+        me = id_text(self.session_id)
+        while not should_stop():
+            st = self.status(timeout=max(0.1, min(1.0, deadline - time.monotonic())))
+            if st is not None and me in st.get("controllers", ()):
+                return
+            if time.monotonic() >= deadline:
+                raise StartupTimeout(f"plant {id_text(self.plant_id)} ({self.describe()}) has not seen this session's liveliness token {self.keys.alive_controller(self.session_id)}: it would refuse every command")  # type: ignore[arg-type]
+            time.sleep(0.01)
 
     def _adopt(self, plant: int) -> None:
         self.plant_id = plant

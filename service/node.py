@@ -135,7 +135,10 @@ class ControllerNode:
                 time.sleep(0.02)
         if info.get("error"):
             raise StartupTimeout(f"the plant did not start: {info['error']}")
-        plant = parse_id(str(info.get("plant")))
+        try:
+            plant = parse_id(str(info.get("plant")))
+        except ValueError as exc:
+            raise RunFailure(f"the endpoint file {path} names no plant: {exc}") from None
         if self.expect_plant is not None and plant != self.expect_plant:
             raise RunFailure(f"the endpoint file {path} is plant {id_text(plant)}'s, not plant {id_text(self.expect_plant)}'s")
         self.expect_plant = plant
