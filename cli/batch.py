@@ -40,7 +40,9 @@ from snpid.protocol.stats import distribution
 from snpid.service.batch import BATCH_CONTROLLERS, BatchLoop, loop_schedule, make_batch_controller
 from snpid.service.batch.loop import _distributions_rows
 from snpid.service.controllers import AXES, CONTROLLERS, EKF_VARIANTS, make_controllers
+from snpid.service.metrics import diverged
 from snpid.service.options import ControllerOptions
+from snpid.service.results import verdict
 from snpid.service.scenarios import Scenario, get_scenario
 
 CellSpec = tuple[ControllerOptions, PlantOptions]
@@ -190,10 +192,13 @@ def run_batch_cells(cells: Sequence[CellSpec], *, record: bool = False, true_pos
         timing = per_row["timing"][r]
         ctr = dict(per_row["counters"][r])
         ctr["nonfinite_commands"] = per_cell[i]["nonfinite_commands"]
+        metrics = per_cell[i]["metrics"]
+        reason = verdict(metrics, ctr, timing, period)  # the rule every engine's ok obeys
+        metrics["diverged"] = diverged(metrics)
         results.append({
-            "status": "ok", "reason": None, "mode": "batch",
+            "status": "ok" if reason is None else "failed", "reason": reason, "mode": "batch",
             "controller": {"name": c.controller, "seed": c.seed, "params": params_plain[id(params)]},
-            "metrics": per_cell[i]["metrics"],
+            "metrics": metrics,
             "timing": {key: dict(v) for key, v in timing.items()},
             "applied_delays": {d: {**v, "delay": dict(v["delay"])} for d, v in applied[r].items()},
             "counters": {"controller": ctr, "plant": dict(plant_counters[r])},

@@ -52,12 +52,15 @@ PY = sys.executable
 ROBOT = "youbot"
 #: seconds to wait for a process to come up (a shared CI machine can be slow)
 STARTUP = 30.0
+#: the session id a test's foreign client commands as (after declaring its token: ``Client.declare_controller``)
+FOREIGN_SESSION = 0xF0F0F0F0F0F0F0F0
 
 __all__ = [
     "KEYS",
     "Bench",
     "Client",
     "ControllerProcess",
+    "FOREIGN_SESSION",
     "PlantProcess",
     "Proc",
     "Procs",
@@ -122,11 +125,12 @@ def snpid_cmd(*args: str) -> list[str]:
     return [PY, "-m", "snpid.cli", *args]
 
 
-def command(seq: int, wheels: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)) -> bytes:
-    """An encoded wheel command stamped now (for a test that plays the controller)."""
+def command(seq: int, wheels: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0), session: int = FOREIGN_SESSION) -> bytes:
+    """An encoded wheel command stamped now, as controller session ``session`` (for a test that
+    plays the controller: declare the session's token first, ``Client.declare_controller``)."""
     from snpid.protocol import messages as msg
 
-    return msg.encode(msg.WheelCommand(seq=seq, sent=time.monotonic(), wheels=wheels))
+    return msg.encode(msg.WheelCommand(seq=seq, sent=time.monotonic(), wheels=wheels, session=session))
 
 
 # --------------------------------------------------------------------------- processes
@@ -268,8 +272,12 @@ class Client:
         if watch:
             keys = Keys(robot)
             client._declared.append(client.session.declare_subscriber(keys.odometry, client._on_odom))
-            client._declared.append(client.session.liveliness().declare_subscriber(keys.alive_plant, client._on_token, history=True))
+            client._declared.append(client.session.liveliness().declare_subscriber(keys.alive_plants, client._on_token, history=True))
         return client
+
+    def declare_controller(self, session: int = FOREIGN_SESSION) -> None:
+        """Declare a controller session's liveliness token: what a plant requires before it takes a command or a step."""
+        self._declared.append(self.session.liveliness().declare_token(self.keys.alive_controller(session)))
 
     @property
     def keys(self) -> Any:
