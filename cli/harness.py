@@ -16,8 +16,9 @@ from typing import Any, Callable
 
 from snpid.plant_sim.options import PlantOptions, build_plant
 from snpid.plant_sim.youbot import YoubotPlant
+from snpid.protocol.samples import spilling_columns
 from snpid.service.driver import LockstepLink, Received, drive
-from snpid.service.loop import ControlLoop
+from snpid.service.loop import ColumnFactory, ControlLoop
 from snpid.service.options import ControllerOptions, build_loop, loop_results
 from snpid.service.records import TickRecord
 from snpid.service.scenarios import Scenario
@@ -68,26 +69,39 @@ def simulate(
     controller: ControllerOptions,
     plant: PlantOptions | None = None,
     *,
-    keep_records: bool = True,
+    keep_records: bool = False,
     on_tick: Callable[[TickRecord], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
     series: bool = False,
+    columns: ColumnFactory | None = None,
 ) -> Simulation:
-    """Run one scenario in process and return its results (schema ``snpid.results``)."""
+    """Run one scenario in process and return its results (schema ``snpid.results``).
+
+    Memory does not grow with the run's length unless asked: tick records are kept only with
+    ``keep_records`` (and handed to ``on_tick``, e.g. telemetry, which must not keep them all);
+    the loop's results samples and the plant's applied delays are columns that spill to
+    anonymous temporary files every few MB (``columns``, default
+    ``snpid.protocol.samples.spilling_columns()``), with the same metrics to the bit.
+    ``should_stop`` is asked before every tick: a run it stops is ``interrupted``, with the
+    results of the ticks done.
+    """
     controller.validate()
     plant = plant_options_for(controller, plant)
-    loop, scenario = build_loop(controller, t_start=0.0)
+    columns = spilling_columns() if columns is None else columns
+    loop, scenario = build_loop(controller, t_start=0.0, record_states=keep_records or on_tick is not None, columns=columns)
     model = build_plant(plant, t0=0.0)
+    for queue in (model.cmd_queue, model.odom_queue):  # the applied delays, 8 B a delivery: the same columns
+        queue.delays = columns("d", 1)  # type: ignore[assignment]
     records: list[TickRecord] = []
     true_poses: list[tuple[float, float, float]] = []
     link = InProcessLink(model, true_poses if keep_records else None)
     schedule = LockstepSchedule(scenario.period, scenario.steps)
-
-    def tick(record: TickRecord) -> None:
-        if keep_records:
-            records.append(record)
+    def keep(record: TickRecord) -> None:
+        records.append(record)
         if on_tick is not None:
             on_tick(record)
+
+    tick = keep if keep_records else on_tick
 
     wall0 = time.perf_counter()
     done = drive(loop, link, schedule, on_tick=tick, should_stop=should_stop)

@@ -28,7 +28,9 @@ How the numbers are made:
 from __future__ import annotations
 
 import math
-from concurrent.futures import ProcessPoolExecutor
+import signal
+import threading
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any
 
 from snpid.plant_sim.options import PlantOptions
@@ -198,7 +200,7 @@ def windup(scenario: str = "trapezoid", duration: float = WINDUP_DURATION) -> di
     limit = get_scenario(scenario).u_limit
     out: dict[str, Any] = {"duration": duration, "tail": WINDUP_TAIL, "tolerance": WINDUP_TOLERANCE}
     for controller in ("pid", "pid-aw"):
-        sim = simulate(ControllerOptions(scenario=scenario, controller=controller, duration=duration, mode="inprocess"), PlantOptions())
+        sim = simulate(ControllerOptions(scenario=scenario, controller=controller, duration=duration, mode="inprocess"), PlantOptions(), keep_records=True)
         t = [r.t for r in sim.records]
         row: dict[str, dict[str, float]] = {k: {} for k in ("last_saturated", "band", "settled_from")}
         for i, a in enumerate(AXES):
@@ -223,6 +225,7 @@ def run_study(
     workers: int = 1,
     durations: dict[str, float] | None = None,
     windup_duration: float | None = WINDUP_DURATION,
+    stop: threading.Event | None = None,
 ) -> dict[str, Any]:
     """Run every (scenario, controller[, variant], seed) of the paper's studies in process.
 
@@ -230,6 +233,8 @@ def run_study(
     is what ``snpid paper`` passes); each is run like another controller.
     ``durations`` overrides scenario durations (tests use short runs);
     ``windup_duration`` is the long PID run of the trapezoid (None: skip it).
+    ``stop``: once set, no further run starts; the result is then ``status: interrupted``
+    with the runs that finished (``runs``) instead of the tables.
     """
     durations = durations or {}
     jobs: list[tuple[str, str, tuple[str, str, int, dict[str, Any], float | None, bool]]] = []
@@ -243,15 +248,14 @@ def run_study(
                 for seed in range(1 if controller in DETERMINISTIC else seeds):
                     jobs.append((scenario, label, (scenario, controller, seed, params, durations.get(scenario), diagnostics)))
     args = [a for _s, _l, a in jobs]
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            runs = list(pool.map(_one, args, chunksize=2))
-    else:
-        runs = [_one(a) for a in args]
+    runs = _run_all(args, workers, stop)
     for (_s, label, _a), run in zip(jobs, runs):
         run["label"] = label
+    if len(runs) < len(args):  # stopped: keep what finished
+        return {"status": "interrupted", "reason": f"{getattr(stop, 'reason', None) or 'stopped'} after {len(runs)} of {len(args)} runs", "seeds": seeds, "runs": runs}
 
     out: dict[str, Any] = {
+        "status": "ok",
         "seeds": seeds,
         "mad_definitions": MAD_DEFINITIONS,
         "compared_mad": COMPARED_MAD,
@@ -303,6 +307,37 @@ def run_study(
     out["mad_evidence"] = mad_evidence(out)
     out["published_checks"] = published_checks()
     return out
+
+
+def _ignore_sigint() -> None:  # pool workers: Ctrl-C (sent to the whole process group) stops the parent's scheduling, not a run
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_all(args: list[Any], workers: int, stop: threading.Event | None) -> list[dict[str, Any]]:
+    """``_one`` of each argument, in order; once ``stop`` is set, the runs done so far (in order, no gap)."""
+    if workers <= 1:
+        runs = []
+        for a in args:
+            if stop is not None and stop.is_set():
+                break
+            runs.append(_one(a))
+        return runs
+    done: dict[int, dict[str, Any]] = {}
+    with ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint) as pool:
+        futures = {pool.submit(_one, a): i for i, a in enumerate(args)}
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                if not fut.cancelled():
+                    done[futures[fut]] = fut.result()
+            if stop is not None and stop.is_set():
+                for fut in pending:
+                    fut.cancel()  # those not started; the running ones finish
+    runs = []
+    while len(runs) in done:
+        runs.append(done[len(runs)])
+    return runs
 
 
 def mad_evidence(study: dict[str, Any]) -> dict[str, Any]:

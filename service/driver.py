@@ -100,6 +100,7 @@ def drive(
     """
     ticks = iter(schedule)
     read, update, write = link.read, loop.tick, link.write
+    settle = getattr(loop, "settle", None)  # the loop's results columns, moved out of memory when full
     done = 0
     while should_stop is None or not should_stop():
         tick = next(ticks, None)
@@ -115,6 +116,8 @@ def drive(
             done += 1
             if on_tick is not None:
                 on_tick(record)
+            if settle is not None and not done & 255:  # after the command is out: in the slack
+                settle()
     return done
 
 

@@ -31,18 +31,18 @@ robot, which ``snpid.protocol.robot`` already is.
 from __future__ import annotations
 
 import math
-from array import array
 from collections import deque
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
 from snpid.protocol.messages import Odometry, WheelCommand
 from snpid.protocol.robot import MecanumKinematics, integrate_twist, wrap_angle
+from snpid.protocol.samples import LEAF_ROWS, Column, memory_columns
 from snpid.protocol.stats import distribution
 from snpid.service.controllers.base import AxisController
-from snpid.service.metrics import tracking_metrics
+from snpid.service.metrics import tracking_metrics, tracking_metrics_chunked
 from snpid.service.records import TickRecord
 from snpid.service.scenarios import Trajectory
 
@@ -51,6 +51,7 @@ _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 _ZERO3 = (0.0, 0.0, 0.0)
 _NOSAT = (0, 0, 0)
 _NO_STATES: tuple[dict[str, float], dict[str, float], dict[str, float]] = ({}, {}, {})
+ColumnFactory = Callable[[str, int], Column]  # (typecode, width) -> a column of results samples
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,6 +110,9 @@ class ControlLoop:
         monotonic time of the first tick in real time).
     u_limit : float or None
         The axis command limit, for the saturation flag of the metrics.
+    columns : callable
+        ``(typecode, width) -> Column``: where the results' samples are kept. The default keeps
+        them in memory (no I/O); the shells pass ``snpid.protocol.samples.spilling_columns()``.
     """
 
     def __init__(
@@ -119,6 +123,7 @@ class ControlLoop:
         config: LoopConfig = LoopConfig(),
         t_start: float = 0.0,
         u_limit: float | None = None,
+        columns: ColumnFactory = memory_columns,
     ) -> None:
         if len(controllers) != 3:
             raise ValueError("ControlLoop needs three controllers (x, y, theta)")
@@ -128,6 +133,7 @@ class ControlLoop:
         self.config = config
         self.t_start = t_start
         self.u_limit = u_limit
+        self.columns = columns
         self.reset(t_start)
 
     # ------------------------------------------------------------------ state
@@ -141,16 +147,18 @@ class ControlLoop:
         self.last_odom: Odometry | None = None
         self._last_acked = -1
         self.counters = {"ticks": 0, "stale_ticks": 0, "odom_received": 0, "odom_reordered": 0, "nonfinite_commands": 0}
-        # results: tracking samples at odometry instants, per-tick commands. Flat arrays of
-        # doubles (~90 B a tick in all), not lists of tuples (~600 B): a long real-time run
-        # should not grow by tens of MB an hour.
-        self.sample_t = array("d")
-        self.sample_pose = array("d")  # x, y, theta per sample
-        self.tick_u = array("d")  # u_x, u_y, u_theta per tick
-        self.tick_sat = array("b")  # saturated x, y, theta per tick
-        self.cmd_latencies = array("d")
-        self.odom_ages = array("d")
-        self.odom_transport = array("d")  # received - sent of each accepted odometry
+        # results: tracking samples at odometry instants, per-tick commands. Flat columns of
+        # doubles (~90 B a tick in all), not lists of tuples (~600 B); with a spilling column
+        # factory (the shells'), they move to a file every few MB: memory stays flat however
+        # long the run, and the metrics are the same bits (snpid.protocol.samples).
+        make = self.columns
+        self.sample_t = make("d", 1)
+        self.sample_pose = make("d", 3)  # x, y, theta per sample
+        self.tick_u = make("d", 3)  # u_x, u_y, u_theta per tick
+        self.tick_sat = make("b", 3)  # saturated x, y, theta per tick
+        self.cmd_latencies = make("d", 1)
+        self.odom_ages = make("d", 1)
+        self.odom_transport = make("d", 1)  # received - sent of each accepted odometry
         self._history: deque[tuple[int, float, tuple[float, float, float, float]]] = deque(maxlen=256)
 
     # ------------------------------------------------------------------ tick
@@ -180,13 +188,13 @@ class ControlLoop:
             self.last_odom = odom
             if received is not None:
                 transport = received[i] - odom.sent
-                self.odom_transport.append(transport)
-            self.sample_t.append(odom.sampled - self.t_start)
-            self.sample_pose.extend(odom.pose)
+                self.odom_transport.buf.append(transport)
+            self.sample_t.buf.append(odom.sampled - self.t_start)
+            self.sample_pose.buf.extend(odom.pose)
             if odom.cmd_seq > self._last_acked and odom.cmd_applied is not None and odom.cmd_sent is not None:
                 self._last_acked = odom.cmd_seq
                 cmd_latency = odom.cmd_applied - odom.cmd_sent
-                self.cmd_latencies.append(cmd_latency)
+                self.cmd_latencies.buf.append(cmd_latency)
 
         t = now - self.t_start
         ref = self.trajectory(t)
@@ -196,15 +204,15 @@ class ControlLoop:
         self.counters["ticks"] += 1
         age = None if odom is None else now - odom.sampled
         if age is not None:
-            self.odom_ages.append(age)
+            self.odom_ages.buf.append(age)
 
         if odom is None or age > self.config.stale_after:  # type: ignore[operator]
             self.counters["stale_ticks"] += 1
             cmd = WheelCommand(seq=seq, sent=now, wheels=_ZERO4)
             self._history.append((seq, now, _ZERO4))
             states = tuple(c.state() for c in self.controllers) if self.config.record_states else _NO_STATES
-            self.tick_u.extend(_ZERO3)
-            self.tick_sat.extend(_NOSAT)
+            self.tick_u.buf.extend(_ZERO3)
+            self.tick_sat.buf.extend(_NOSAT)
             pose = _NAN3 if odom is None else odom.pose
             return cmd, TickRecord(seq, t, ref, pose, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), _ZERO4, seq, states, True, -1 if odom is None else odom.seq, age, cmd_latency, lateness, wall, transport)  # type: ignore[arg-type]
 
@@ -225,8 +233,8 @@ class ControlLoop:
         cmd = WheelCommand(seq=seq, sent=now, wheels=wheels)
         self._history.append((seq, now, wheels))
         states = (cx.state(), cy.state(), cth.state()) if self.config.record_states else _NO_STATES
-        self.tick_u.extend((ux, uy, uth))
-        self.tick_sat.extend((cx.saturated, cy.saturated, cth.saturated))
+        self.tick_u.buf.extend((ux, uy, uth))
+        self.tick_sat.buf.extend((cx.saturated, cy.saturated, cth.saturated))
         return cmd, TickRecord(seq, t, ref, pose, (ex, ey, eth), (ux, uy, uth), wheels, seq, states, False, odom.seq, age, cmd_latency, lateness, wall, transport)
 
     # ------------------------------------------------------------------ prediction
@@ -236,7 +244,7 @@ class ControlLoop:
             return self.config.predict_delay
         if not self.cmd_latencies:
             return 0.0
-        recent = self.cmd_latencies[-50:]  # array slice: a copy of at most 50
+        recent = self.cmd_latencies.tail(50)  # a copy of at most 50
         return max(0.0, float(np.median(recent)))
 
     def _predict(self, odom: Odometry, now: float) -> tuple[float, float, float]:
@@ -269,10 +277,21 @@ class ControlLoop:
         return (x, y, th)
 
     # ------------------------------------------------------------------ results
+    def settle(self) -> None:
+        """Move full results columns out of memory (to their spill files, if they have one).
+
+        Not done in :meth:`tick` (the appends there go straight to the columns' arrays): the
+        driver calls it every 256 ticks, after the tick's command is out.
+        """
+        for column in (self.sample_t, self.sample_pose, self.tick_u, self.tick_sat, self.cmd_latencies, self.odom_ages, self.odom_transport):
+            column.settle()
+
     def metrics(self, duration: float | None = None) -> dict:
         """Tracking metrics over the samples with ``0 <= t_sample <= duration``."""
-        t = np.frombuffer(self.sample_t, dtype=float) if len(self.sample_t) else np.zeros(0)
-        poses = (np.frombuffer(self.sample_pose, dtype=float) if len(self.sample_pose) else np.zeros(0)).reshape(-1, 3)
+        if not all(c.in_memory for c in (self.sample_t, self.sample_pose, self.tick_u, self.tick_sat)):
+            return self._metrics_spilled(duration)
+        t = np.frombuffer(self.sample_t.buf, dtype=float) if len(self.sample_t) else np.zeros(0)
+        poses = (np.frombuffer(self.sample_pose.buf, dtype=float) if len(self.sample_pose) else np.zeros(0)).reshape(-1, 3)
         keep = t >= -1e-9
         if duration is not None:
             keep &= t <= duration + 1e-9
@@ -281,10 +300,43 @@ class ControlLoop:
         errors = refs - poses
         if self.config.wrap_theta and errors.size:
             errors[:, 2] = wrap_angle(errors[:, 2])
-        u = np.asarray(self.tick_u, dtype=float).reshape(-1, 3)
-        sat = np.asarray(self.tick_sat, dtype=bool).reshape(-1, 3)
+        u = np.asarray(self.tick_u.buf, dtype=float).reshape(-1, 3)
+        sat = np.asarray(self.tick_sat.buf, dtype=bool).reshape(-1, 3)
         out = tracking_metrics(errors, refs, poses, u, sat, self.config.period)
         out["samples"] = int(t.size)  # type: ignore[assignment]
+        return out
+
+    def _metrics_spilled(self, duration: float | None) -> dict:
+        """:meth:`metrics` of columns that spilled to files: the same numbers, read in bounded chunks."""
+        hi = math.inf if duration is None else duration + 1e-9
+        first, last, count = -1, -1, 0
+        for base, t in zip(range(0, self.sample_t.rows, LEAF_ROWS), self.sample_t.chunks()):
+            idx = np.flatnonzero((t >= -1e-9) & (t <= hi))
+            if idx.size:
+                first = base + int(idx[0]) if first < 0 else first
+                last, count = base + int(idx[-1]), count + int(idx.size)
+        times, poses, offset = self.sample_t, self.sample_pose, max(first, 0)
+        if count and count != last - first + 1:  # not one run of rows (time went back): copy out the kept rows
+            times, poses, offset = self.columns("d", 1), self.columns("d", 3), 0
+            for t, p in zip(self.sample_t.chunks(), self.sample_pose.chunks()):
+                keep = (t >= -1e-9) & (t <= hi)
+                times.extend(t[keep].tolist())
+                poses.extend(p[keep].reshape(-1).tolist())
+            times.settle(), poses.settle()
+
+        def samples(a: int, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            t, y = times.read(offset + a, offset + b), poses.read(offset + a, offset + b).reshape(-1, 3)
+            refs = np.array([self.trajectory(ti) for ti in t], dtype=float).reshape(-1, 3)
+            errors = refs - y
+            if self.config.wrap_theta and errors.size:
+                errors[:, 2] = wrap_angle(errors[:, 2])
+            return errors, refs, y
+
+        def ticks(a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+            return self.tick_u.read(a, b).reshape(-1, 3), self.tick_sat.read(a, b).reshape(-1, 3).astype(bool)
+
+        out = tracking_metrics_chunked(samples, count, ticks, self.tick_u.rows, self.config.period)
+        out["samples"] = int(count)  # type: ignore[assignment]
         return out
 
     def timing(self) -> dict:
@@ -293,5 +345,4 @@ class ControlLoop:
 
     def series(self) -> dict[str, list]:
         """The tracking samples as lists (for results files and plots)."""
-        p = self.sample_pose
-        return {"t": list(self.sample_t), "pose": [[p[i], p[i + 1], p[i + 2]] for i in range(0, len(p), 3)]}
+        return {"t": list(self.sample_t), "pose": [row for chunk in self.sample_pose.chunks() for row in chunk.reshape(-1, 3).tolist()]}

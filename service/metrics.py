@@ -20,11 +20,12 @@ deviation is ruled out.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
 from snpid.protocol.robot import AXES
+from snpid.protocol.samples import LEAF_ROWS, leaf_sum, pairwise_sum
 
 # A run still this far off on any axis (mean |e| over its last quarter, m or rad) has diverged:
 # large transients (the trapezoid's 3 m offset) are not divergence, not settling is.
@@ -130,6 +131,64 @@ def tracking_metrics(
         out["overshoot"][axis] = overshoot(references[:, i], outputs[:, i])
         out["effort"][axis] = float(np.sum(np.abs(commands[:, i])) * period)
         out["saturation_time"][axis] = float(np.mean(saturated[:, i])) if saturated.size else 0.0
+    return out
+
+
+# (start, stop) -> rows of a run's samples, for runs kept out of memory (snpid.protocol.samples)
+SampleRows = Callable[[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]]  # errors, references, outputs: (k, 3) each
+TickRows = Callable[[int, int], tuple[np.ndarray, np.ndarray]]  # commands (k, 3), saturated (k, 3) bool
+
+
+def tracking_metrics_chunked(samples: SampleRows, n: int, ticks: TickRows, m: int, period: float, limit: int = LEAF_ROWS) -> dict[str, dict[str, float]]:
+    """:func:`tracking_metrics` of ``n`` samples and ``m`` ticks read ``limit`` rows at a time, to the same bits.
+
+    The sums are numpy's pairwise sums of the whole columns (``snpid.protocol.samples.pairwise_sum``
+    walks numpy's tree over row ranges); maxima and counts do not depend on order. Three passes
+    over the samples (sums and maxima; ``|e - mean(e)|`` once the mean is known; the last quarter
+    for ``final_abs``) and one over the ticks.
+    """
+    out: dict[str, dict[str, float]] = {k: {} for k in ("rms", "mad", "mad_about_mean", "max_abs", "final_abs", "overshoot", "effort", "saturation_time")}
+    if n:
+        e0, r0, y0 = samples(0, 1)
+        side = np.sign(r0[0] - y0[0])  # per axis: the side the output starts from (overshoot)
+        peaks: list[np.ndarray] = []  # per leaf: max |e| and max side * (y - r), per axis
+
+        def first(a: int, b: int) -> list[float]:
+            e, r, y = samples(a, b)
+            peaks.append(np.concatenate([np.max(np.abs(e), axis=0), np.max(side * (y - r), axis=0)]))
+            return [leaf_sum(v) for i in range(3) for v in (e[:, i] * e[:, i], np.abs(e[:, i]), e[:, i])]
+
+        sums = pairwise_sum(first, n, limit).reshape(3, 3)  # axis x (e^2, |e|, e)
+        peak = np.maximum.reduce(peaks)  # NaN anywhere stays NaN, as np.max
+        means = [float(sums[i, 2]) / n for i in range(3)]
+        dev = pairwise_sum(lambda a, b: [leaf_sum(np.abs(samples(a, b)[0][:, i] - means[i])) for i in range(3)], n, limit)
+        tail_n = max(1, n // 4)
+        tail = pairwise_sum(lambda a, b: [leaf_sum(np.abs(samples(n - tail_n + a, n - tail_n + b)[0][:, i])) for i in range(3)], tail_n, limit)
+    effort = np.zeros(3)
+    saturated = np.zeros(3, dtype=np.int64)
+    if m:
+        counts: list[np.ndarray] = []
+
+        def ticks_leaf(a: int, b: int) -> list[float]:
+            u, sat = ticks(a, b)
+            counts.append(np.count_nonzero(sat, axis=0))
+            return [leaf_sum(np.abs(u[:, i])) for i in range(3)]
+
+        effort = pairwise_sum(ticks_leaf, m, limit)
+        saturated = np.sum(counts, axis=0)
+    for i, axis in enumerate(AXES):
+        if n:
+            out["rms"][axis] = float(np.sqrt(sums[i, 0] / n))
+            out["mad"][axis] = float(sums[i, 1] / n)
+            out["mad_about_mean"][axis] = float(dev[i] / n)
+            out["max_abs"][axis] = float(peak[i])
+            out["final_abs"][axis] = float(tail[i] / tail_n)
+            out["overshoot"][axis] = 0.0 if side[i] == 0 else float(max(0.0, peak[3 + i]))
+        else:
+            for key in ("rms", "mad", "mad_about_mean", "max_abs", "final_abs", "overshoot"):
+                out[key][axis] = math.nan
+        out["effort"][axis] = float(effort[i] * period)
+        out["saturation_time"][axis] = float(saturated[i] / m) if m else 0.0
     return out
 
 

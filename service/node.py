@@ -33,12 +33,14 @@ from typing import Any, Callable
 
 from snpid.protocol import zenoh_log
 from snpid.protocol.keys import Keys
+from snpid.protocol.samples import spilling_columns
 from snpid.protocol.session import SessionConfig, endpoint, open_session
 from snpid.service.driver import PlantLost, StartupTimeout, drive
 from snpid.service.links import LockstepZenohLink, RealtimeZenohLink, ZenohLink
 from snpid.service.loop import ControlLoop
 from snpid.service.options import ControllerOptions, build_loop, loop_results
 from snpid.service.records import TickRecord
+from snpid.service.results import exit_code  # noqa: F401 - re-exported: the status -> exit code rule
 from snpid.service.scenarios import Scenario
 from snpid.service.scheduler import DeadlineScheduler, LockstepSchedule
 
@@ -109,7 +111,8 @@ class ControllerNode:
     def run(self) -> dict[str, Any]:
         """Run to the end (or a stop/failure) and return the results object. Never raises for run-time failures."""
         opts = self.options
-        loop, scenario = build_loop(opts, record_states=self.on_tick is not None)  # states only for a telemetry consumer
+        # states only for a telemetry consumer; results samples spill to a temp file every few MB (a run of days stays flat)
+        loop, scenario = build_loop(opts, record_states=self.on_tick is not None, columns=spilling_columns())
         self._duration = scenario.duration
         status, reason = "ok", None
         timing: dict[str, Any] = {}
@@ -204,11 +207,6 @@ def install_signal_handlers(node: ControllerNode) -> None:
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
-
-
-def exit_code(results: dict[str, Any]) -> int:
-    """0 ok, 1 failed, 130 interrupted."""
-    return {"ok": 0, "failed": 1, "interrupted": 130}.get(results.get("status", "failed"), 1)
 
 
 __all__ = ["ControllerNode", "PlantLost", "StartupTimeout", "install_signal_handlers", "exit_code"]

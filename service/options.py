@@ -16,10 +16,16 @@ from typing import Any
 from snpid.protocol.keys import DEFAULT_ROBOT, check_robot_id
 from snpid.protocol.robot import MecanumKinematics, geometry as geometry_preset
 from snpid.service.controllers import CONTROLLERS, make_controllers
-from snpid.service.loop import ControlLoop, LoopConfig
+from snpid.protocol.samples import memory_columns
+from snpid.service.loop import ColumnFactory, ControlLoop, LoopConfig
 from snpid.service.scenarios import Scenario, get_scenario
 
 MODES = ("realtime", "lockstep", "inprocess")
+# The longest run accepted. Memory does not grow with a run (its samples spill to a temporary
+# file, ~90 B a tick, plus 16 B a tick of applied delays in process), so the bound is the disk
+# and patience: 1e6 s (11.6 days, 20 million ticks at 20 Hz, ~2 GB of temporary samples).
+MAX_DURATION = 1e6  # s
+MAX_TICKS = 20_000_000
 
 
 @dataclass
@@ -93,7 +99,7 @@ class ControllerOptions:
             raise ValueError(f"--port must be 1-65535, got {self.port}")
         if self.listen_port is not None and not (isinstance(self.listen_port, int) and 0 < self.listen_port < 65536):
             raise ValueError(f"--listen-port must be 1-65535, got {self.listen_port}")
-        get_scenario(self.scenario)  # raises for an unknown name or a bad CSV
+        check_run_length(self.resolved_scenario())  # raises for an unknown name or a bad CSV, or a run too long
         if self.geometry is not None:
             geometry_preset(self.geometry)
         self._check_params()
@@ -166,12 +172,21 @@ class ControllerOptions:
         return json.dumps(self.params, sort_keys=True)
 
 
-def build_loop(options: ControllerOptions, t_start: float = 0.0, record_states: bool = True) -> tuple[ControlLoop, Scenario]:
-    """The control loop for ``options``, and the resolved scenario (``record_states``: see LoopConfig)."""
+def check_run_length(scenario: Scenario) -> Scenario:
+    """Raise ValueError (one line) if a run of ``scenario`` is longer than :data:`MAX_DURATION` or :data:`MAX_TICKS`."""
+    if not scenario.duration <= MAX_DURATION:
+        raise ValueError(f"--duration {scenario.duration:g} s is longer than the longest run accepted, {MAX_DURATION:g} s (11.6 days)")
+    if scenario.steps > MAX_TICKS:
+        raise ValueError(f"--duration {scenario.duration:g} s at T = {scenario.period:g} s is {scenario.steps:,} ticks, more than the {MAX_TICKS:,} a run may have")
+    return scenario
+
+
+def build_loop(options: ControllerOptions, t_start: float = 0.0, record_states: bool = True, columns: ColumnFactory = memory_columns) -> tuple[ControlLoop, Scenario]:
+    """The control loop for ``options``, and the resolved scenario (``record_states``: see LoopConfig; ``columns``: see ControlLoop)."""
     scenario = options.resolved_scenario()
     controllers = make_controllers(options.controller, options.controller_params(), seed=options.seed)
     kinematics = MecanumKinematics(geometry_preset(scenario.geometry))
-    loop = ControlLoop(scenario.trajectory, controllers, kinematics, options.loop_config(record_states), t_start=t_start, u_limit=scenario.u_limit)
+    loop = ControlLoop(scenario.trajectory, controllers, kinematics, options.loop_config(record_states), t_start=t_start, u_limit=scenario.u_limit, columns=columns)
     return loop, scenario
 
 

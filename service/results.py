@@ -18,6 +18,20 @@ Schema ``snpid.results`` version 1 (``docs/results-schema.md`` documents every f
 ``counters``          ``controller`` and ``plant`` counters
 ``versions``          package versions
 ``series``            optional: sample times and poses
+``recording``         present when telemetry ran: where it went, ticks logged and dropped, and
+                      ``errors`` (a recording that could not be written says so here)
+
+Exit codes of the commands that run (``snpid run``, ``snpid controller``, ``snpid sweep``,
+``snpid paper``, the plant), :func:`exit_code` for a results object:
+
+* ``0`` the run is ``ok`` and every output asked for was written;
+* ``1`` the run failed (``status: failed``; ``reason`` says why);
+* ``2`` usage: a bad argument, config or output path, said in one line before anything ran;
+* ``3`` an output was not written (``--out``, ``--rrd``, the plant's ``--status-out``, a sweep's
+  files): the results are kept in a fallback file the error names, and ``--json`` still prints
+  them. It wins over 1 and 130, because the file is not where it was asked for; the run's own
+  status is in the results;
+* ``130`` interrupted by SIGINT or SIGTERM (``status: interrupted``; results written).
 """
 
 from __future__ import annotations
@@ -35,6 +49,16 @@ from snpid.protocol.robot import AXES
 SCHEMA = "snpid.results"
 SCHEMA_VERSION = 1
 STATUSES = ("ok", "interrupted", "failed")
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_NOT_WRITTEN, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_CODES_HELP = "Exit codes: 0 ok, 1 the run failed (the reason is printed and in the results), 2 bad arguments or an output path that cannot be written (nothing ran), 3 results or recording not written (kept in a fallback file the error names; --json still prints them), 130 interrupted (SIGINT/SIGTERM; results written)."
+
+
+def exit_code(results: dict[str, Any]) -> int:
+    """The exit code a run's results call for: 3 if its recording failed, else 0 ok, 130 interrupted, 1 otherwise."""
+    if (results.get("recording") or {}).get("errors"):
+        return EXIT_NOT_WRITTEN
+    return {"ok": EXIT_OK, "interrupted": EXIT_INTERRUPTED}.get(results.get("status", "failed"), EXIT_FAILED)
 
 
 def package_versions() -> dict[str, str]:
@@ -122,7 +146,12 @@ def write_results(path: str | Path, results: dict[str, Any]) -> Path:
     """
     from snpid.protocol.outputs import write_output
 
-    return write_output(path, json.dumps(results, indent=2, allow_nan=False) + "\n", what="results")
+    return write_output(path, results_text(results), what="results")
+
+
+def results_text(results: dict[str, Any]) -> str:
+    """A results object as the file holds it (indented JSON, one trailing newline)."""
+    return json.dumps(results, indent=2, allow_nan=False) + "\n"
 
 
 def validate_results(obj: Any) -> dict[str, Any]:

@@ -45,7 +45,7 @@ def libm():
 
 
 def _scalar(scenario, controller, seed, params=None, duration=None, plant=None):
-    sim = simulate(ControllerOptions(scenario=scenario, controller=controller, seed=seed, params=dict(params or {}), duration=duration, mode="inprocess"), plant)
+    sim = simulate(ControllerOptions(scenario=scenario, controller=controller, seed=seed, params=dict(params or {}), duration=duration, mode="inprocess"), plant, keep_records=True)
     rec = sim.records
     return {
         "errors": np.array([r.error for r in rec]),

@@ -27,7 +27,7 @@ def _compare(cells, record=True):
     with use_libm():
         run = run_batch_cells(cells, record=record)
     for i, (c, p) in enumerate(cells):
-        sim = simulate(c, p)
+        sim = simulate(c, p, keep_records=True)
         rec = sim.records
         assert np.array_equal(run.errors[:, :, i], np.array([r.error for r in rec])), i
         assert np.array_equal(run.commands[:, :, i], np.array([r.u for r in rec])), i

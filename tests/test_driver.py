@@ -108,7 +108,7 @@ def test_in_process_link_gives_receive_time_equal_to_delivery_and_the_true_pose_
     assert all(r.odom_transport in (None, 0.0) for r in records) and any(r.odom_transport == 0.0 for r in records)
     assert loop.timing()["odom_transport"]["max"] == 0.0
     # the harness is this driver over this link: the same records, bit for bit
-    sim = simulate(copts, popts)
+    sim = simulate(copts, popts, keep_records=True)
     assert [r.wheels for r in sim.records] == [r.wheels for r in records]
     assert sim.true_poses == poses
 

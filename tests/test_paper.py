@@ -129,7 +129,7 @@ def test_windup_settles_after_the_saturation_ends() -> None:
     w = windup("trapezoid", 130.0)
     aw = w["pid-aw"]
     assert 5.0 < aw["last_saturated"]["y"] <= aw["settled_from"]["y"] < 130.0 - w["tail"]
-    sim = simulate(ControllerOptions(scenario="trapezoid", controller="pid-aw", duration=130.0, mode="inprocess"), PlantOptions())
+    sim = simulate(ControllerOptions(scenario="trapezoid", controller="pid-aw", duration=130.0, mode="inprocess"), PlantOptions(), keep_records=True)
     tail = [abs(r.error[1]) for r in sim.records if r.t >= 130.0 - w["tail"]]
     assert aw["band"]["y"] == max(tail)
     after = [abs(r.error[1]) for r in sim.records if r.t >= aw["settled_from"]["y"]]
