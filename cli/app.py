@@ -21,6 +21,7 @@ from snpid.plant_sim.latency import JITTER_DISTS
 from snpid.plant_sim.node import plant_command
 from snpid.plant_sim.options import PLANT_OPTIONS
 from snpid.protocol.options import integer, run_cli, with_options
+from snpid.protocol.outputs import output_file, output_folder
 from snpid.protocol.robot import AXES
 from snpid.protocol.session import SESSION_OPTIONS
 
@@ -127,27 +128,50 @@ O_STALE = typer.Option("0.5s", "--stale-after", metavar="DURATION", help="Odomet
 O_PREDICTOR = typer.Option(False, "--predictor/--no-predictor", help="Delay compensation: predict the pose over the measured delay before forming the error.")
 O_RERUN = typer.Option(RerunMode.auto, "--rerun", metavar="MODE", help="Telemetry to Rerun: auto (viewer if a display, else an .rrd), spawn, connect, serve, off.")
 O_RERUN_URL = typer.Option(None, "--rerun-url", metavar="URL", help="Viewer URL for --rerun connect (e.g. rerun+http://127.0.0.1:9876/proxy).")
-O_RRD = typer.Option(None, "--rrd", metavar="FILE", help="Also save the recording to this .rrd file.")
-O_OUT = typer.Option(None, "--out", "-o", metavar="FILE", help="Write the results JSON here.")
+# Output paths are checked when parsed (snpid.protocol.outputs.output_file): a bad one is a usage error before anything runs
+O_RRD = typer.Option(None, "--rrd", metavar="FILE", parser=output_file("--rrd"), help="Also save the recording to this .rrd file (checked before the run: exit 2 if it cannot be written).")
+O_OUT = typer.Option(None, "--out", "-o", metavar="FILE", parser=output_file("--out"), help="Write the results JSON here (checked before the run: exit 2 if it cannot be written; a device, FIFO or /dev/stdout is written in place, a symlink writes its target).")
 O_JSON = typer.Option(False, "--json", help="Print the results JSON (one object) on stdout; everything else goes to stderr.")
 O_SERIES = typer.Option(False, "--series", help="Include the tracking samples (time, pose) in the results.")
 O_PREDICT_DELAY = typer.Option(None, "--predict-delay", metavar="DURATION", help="Command delay the predictor assumes (bare number = seconds). Default: the measured median.")
 
 
 def _finish(results: dict[str, Any], out: Path | None, json_out: bool, code: int, quiet: bool = False) -> None:
-    """Write, print and exit: the common end of `run` and `controller`."""
-    if out is not None:
-        from snpid.service.results import write_results
+    """Write, print and exit: the common end of `run` and `controller`.
 
-        write_results(out, results)
+    If ``--out`` cannot be written after all (the disk filled during the run), the results go to
+    a fallback file the error names, the table and ``--json`` still appear, and the exit code is
+    3 (results not written), whatever the run's status (which the results hold).
+    """
+    from snpid.service.results import EXIT_NOT_WRITTEN, dumps, results_text
+
+    recording_errors = (results.get("recording") or {}).get("errors") or []
+    problems = [] if quiet else [f"the recording was not written: {e}" for e in recording_errors]  # quiet: the launcher says it
+    if out is not None:
+        problems += _write_or_keep(out, results_text(results), "results", results)
     if not quiet:
         _print_metrics_table(results)
     if json_out:
-        from snpid.service.results import dumps
-
         sys.stdout.write(dumps(results) + "\n")
         sys.stdout.flush()
-    raise SystemExit(code)
+    for line in problems:
+        print(f"snpid: error: {line}", file=sys.stderr)
+    raise SystemExit(EXIT_NOT_WRITTEN if problems or recording_errors else code)
+
+
+def _write_or_keep(path: Path, text: str, what: str, fallback_obj: Any = None) -> list[str]:
+    """Write ``text`` to ``path`` (``snpid.protocol.outputs.write_or_keep``); the error lines, if any.
+
+    If even the fallback file fails, the object is printed on stderr as one JSON line: the last place left.
+    """
+    from snpid.protocol.outputs import OutputError, write_or_keep
+
+    try:
+        _kept, problem = write_or_keep(path, text, what=what)
+    except OutputError as exc:
+        shown = json.dumps(fallback_obj, allow_nan=False) if fallback_obj is not None else text
+        return [f"{exc}; here they are instead:\n{shown}"]
+    return [f"{what} not written: {problem}"] if problem else []
 
 
 def controller_options(scenario: str, controller: str, mode: Mode, seed: int, duration: str | None, param: list[str] | None, geometry: str | None, stale_after: str, predictor: bool, predict_delay: str | None, robot: str, series: bool, **network: Any):
@@ -175,8 +199,17 @@ def controller_options(scenario: str, controller: str, mode: Mode, seed: int, du
 RUN_SESSION = SESSION_OPTIONS.select("robot", "port").replace("port", default=0, parse=integer("a TCP port or 0", lo=0, hi=65535), help="The plant's Zenoh TCP port on 127.0.0.1 (0: pick a free one).")
 
 
+def _exit_codes_doc(func: Any) -> Any:
+    """Put the one list of exit codes (``snpid.service.results.EXIT_CODES_HELP``) where a command's help says EXIT_CODES."""
+    from snpid.service.results import EXIT_CODES_HELP
+
+    func.__doc__ = (func.__doc__ or "").replace("EXIT_CODES", EXIT_CODES_HELP)
+    return func
+
+
 @app.command("run")
 @with_options(session=RUN_SESSION, plant=PLANT_OPTIONS)
+@_exit_codes_doc
 def run_cmd(
     scenario: str = A_SCENARIO,
     controller: str = O_CONTROLLER,
@@ -194,15 +227,16 @@ def run_cmd(
     out: Optional[Path] = O_OUT,
     json_out: bool = O_JSON,
     series: bool = O_SERIES,
+    keep_workdir: bool = typer.Option(False, "--keep-workdir", help="realtime/lockstep: keep the processes' temporary folder (snpid-run-*: their results, the plant's status) even when the run is ok; it is always kept when not, and named in the results."),
     *,
     session: dict[str, Any],
     plant: dict[str, Any],
 ) -> None:
     """Run one scenario and report RMS/MAD tracking errors, timing and counters.
 
-    In realtime and lockstep modes this starts a plant process and a controller process talking over Zenoh on loopback, forwards Ctrl-C to them, and always cleans them up. The plant and network options are the plant's own (`snpid plant --help`); durations take a unit (50ms, 0.2s), a bare number is milliseconds there.
+    In realtime and lockstep modes this starts a plant process and a controller process talking over Zenoh on loopback, forwards Ctrl-C to them, and always cleans them up. In every mode SIGINT or SIGTERM stops the run at the next tick and the results are still written (status interrupted). The plant and network options are the plant's own (`snpid plant --help`); durations take a unit (50ms, 0.2s), a bare number is milliseconds there. A run is at most 1e6 s (11.6 days) and 20 million ticks long; memory stays flat however long (the samples spill to a temporary file, about 90 B a tick).
 
-    Exit codes: 0 ok, 1 the run failed (the reason is printed and in the results), 2 bad arguments, 130 interrupted.
+    EXIT_CODES
     """
     from snpid.plant_sim.options import plant_options
 
@@ -218,25 +252,54 @@ def run_cmd(
 
     recording = default_recording(out, scenario, controller)
     if mode == Mode.inprocess:
-        from snpid.cli.harness import simulate
-
-        sim = simulate(copts, popts)
-        results = sim.results
-        code = 0 if results["status"] == "ok" else 1
-        telemetry = open_telemetry(rerun, rerun_url, rrd, recording, copts)
-        if telemetry is not None:
-            telemetry.log_batch(sim.records)
-            telemetry.close()
+        results = _run_inprocess(copts, popts, rerun, rerun_url, rrd, recording)
     else:
         from snpid.cli.launch import run_networked
+        from snpid.service.telemetry import recording_path
 
-        results, code = run_networked(copts, popts, port=port or None, rerun=rerun.value, rerun_url=rerun_url, rrd=rrd, default_rrd=recording)
+        if rerun in (RerunMode.auto, RerunMode.spawn) and rrd is None:
+            try:  # the controller process decides (it probes the display); a place must exist before it starts
+                recording_path(recording, explicit=False)
+            except OSError as exc:
+                fail(str(exc))
+        results, _code = run_networked(copts, popts, port=port or None, rerun=rerun.value, rerun_url=rerun_url, rrd=rrd, default_rrd=recording, keep_workdir=keep_workdir)
 
-    _finish(results, out, json_out, code)
+    from snpid.service.results import exit_code
+
+    _finish(results, out, json_out, exit_code(results))
+
+
+def _run_inprocess(copts: Any, popts: Any, rerun: RerunMode, rerun_url: str | None, rrd: Path | None, recording: Path) -> dict[str, Any]:
+    """`snpid run --mode inprocess`: telemetry streamed as the run goes, SIGINT/SIGTERM stop it at the next tick."""
+    import signal as signals
+
+    from snpid.cli.harness import simulate
+
+    received: list[str] = []
+    previous = {sig: signals.signal(sig, lambda signum, _frame: received.append(signals.Signals(signum).name)) for sig in (signals.SIGINT, signals.SIGTERM)}
+    try:  # from before the recording is announced until it is closed: a signal stops the run, never the flush
+        telemetry = open_telemetry(rerun, rerun_url, rrd, recording, copts)
+        batcher = None
+        if telemetry is not None:
+            from snpid.service.telemetry import TickBatcher
+
+            batcher = TickBatcher(telemetry)
+        sim = simulate(copts, popts, on_tick=batcher, should_stop=lambda: bool(received))
+        results = sim.results
+        if received:
+            results["reason"] = f"{received[0]} received; {results['reason']}"
+        if telemetry is not None:
+            batcher.flush()  # type: ignore[union-attr]
+            close_telemetry(telemetry, results)
+    finally:
+        for sig, handler in previous.items():
+            signals.signal(sig, handler)
+    return results
 
 
 @app.command("controller")
 @with_options(session=SESSION_OPTIONS)
+@_exit_codes_doc
 def controller_cmd(
     scenario: str = A_SCENARIO,
     controller: str = O_CONTROLLER,
@@ -266,7 +329,7 @@ def controller_cmd(
 
     Waits for the plant's liveliness token and first odometry, runs the scenario, sends a zero command on exit, and writes the results (also on SIGINT/SIGTERM, marked interrupted).
 
-    Exit codes: 0 ok, 1 failed (e.g. plant lost), 2 bad arguments, 130 interrupted.
+    EXIT_CODES
     """
     import logging
 
@@ -301,11 +364,12 @@ def controller_cmd(
     telemetry = open_telemetry(rerun, rerun_url, rrd, default_rrd=default_rrd or default_recording(out, scenario, controller), copts=copts)
     node = ControllerNode(copts, on_tick=telemetry.log_tick if telemetry else None, on_event=telemetry.log_event if telemetry else None)
     install_signal_handlers(node)
+    results: dict[str, Any] | None = None
     try:
         results = node.run()
     finally:
         if telemetry is not None:
-            telemetry.close()
+            close_telemetry(telemetry, results)
     _finish(results, out, json_out, exit_code(results), quiet=quiet)
 
 
@@ -314,6 +378,7 @@ app.command("plant")(plant_command)
 
 
 @app.command("paper")
+@_exit_codes_doc
 def paper_cmd(
     scenarios: str = typer.Option("sinusoid,rose,trapezoid", "--scenarios", help="Comma-separated studies: sinusoid (Table 1), rose (Table 2), trapezoid (Fig. 17), exp-sinusoid, exp-rose (Tables 3-4, re-run in simulation)."),
     seeds: int = typer.Option(10, "--seeds", help="Seeds per adaptive controller (their initial weights are random)."),
@@ -327,8 +392,13 @@ def paper_cmd(
     Every published parameter is used as printed; differences are reported, not tuned away (docs/paper-notes.md explains them).
 
     Both readings of the paper's MAD are printed, mean|e| and mean|e - mean(e)|; the second is the one set beside the published value. The trapezoid adds the Fig. 17 diagnostics and a 600 s PID run for the windup transient.
+
+    SIGINT or SIGTERM stops it after the runs in progress: the runs that finished are written (--out, --json) with status interrupted.
+
+    EXIT_CODES
     """
     from snpid.cli.paper import STUDIES, VARIANTS, format_study, run_study
+    from snpid.service.results import EXIT_INTERRUPTED, EXIT_NOT_WRITTEN, _clean
 
     names = [s.strip() for s in scenarios.split(",") if s.strip()]
     unknown = [n for n in names if n not in STUDIES]
@@ -336,16 +406,49 @@ def paper_cmd(
         fail(f"--scenarios: unknown study {unknown[0]!r}; choose from {', '.join(STUDIES)}")
     if seeds < 1:
         fail(f"--seeds must be >= 1, got {seeds}")
-    study = run_study(names, seeds=seeds, variants=VARIANTS if variants else None, workers=max(1, workers))
-    sys.stderr.write(format_study(study) + "\n")
-    if out is not None:
-        from snpid.service.results import _clean, write_results
-
-        write_results(out, _clean(study))
+    stop, restore = _stop_on_signals()
+    sys.stderr.write(f"snpid paper: {', '.join(names)}, {seeds} seeds, {max(1, workers)} worker(s); SIGINT/SIGTERM stops after the runs in progress\n")
+    try:
+        study = _clean(run_study(names, seeds=seeds, variants=VARIANTS if variants else None, workers=max(1, workers), stop=stop))
+    finally:
+        restore()
+    interrupted = study.get("status") == "interrupted"
+    sys.stderr.write((f"snpid paper: {study['reason']}; the finished runs are in the results\n" if interrupted else format_study(study) + "\n"))
+    problems = _write_or_keep(out, json.dumps(study, indent=2, allow_nan=False) + "\n", "results", study) if out is not None else []
     if json_out:
-        from snpid.service.results import _clean
+        sys.stdout.write(json.dumps(study, allow_nan=False) + "\n")
+    for line in problems:
+        print(f"snpid: error: {line}", file=sys.stderr)
+    if problems or interrupted:
+        raise SystemExit(EXIT_NOT_WRITTEN if problems else EXIT_INTERRUPTED)
 
-        sys.stdout.write(json.dumps(_clean(study), allow_nan=False) + "\n")
+
+def _stop_on_signals() -> tuple[Any, Any]:
+    """SIGINT/SIGTERM set an event (the work stops between runs) instead of raising; a second signal raises KeyboardInterrupt.
+
+    Returns the event (its ``reason`` attribute names the signal) and the function that restores the handlers.
+    """
+    import signal as signals
+    import threading
+
+    stop = threading.Event()
+    stop.reason = None  # type: ignore[attr-defined]
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.reason = f"{signals.Signals(signum).name} received"  # type: ignore[attr-defined]
+        stop.set()
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {sig: signals.signal(sig, on_signal) for sig in (signals.SIGINT, signals.SIGTERM)}
+
+    def restore() -> None:
+        for sig, handler in previous.items():
+            signals.signal(sig, handler)
+
+    return stop, restore
 
 
 def _duration_list(text: str | None, what: str) -> list[float] | None:
@@ -375,8 +478,9 @@ def _float_list(text: str | None, what: str) -> list[float] | None:
 
 
 @app.command("sweep")
+@_exit_codes_doc
 def sweep_cmd(
-    out: Path = typer.Option(..., "--out", "-o", help="Folder for runs.jsonl, runs.csv, summary.json and the figures. Rerunning with the same folder resumes."),
+    out: Path = typer.Option(..., "--out", "-o", parser=output_folder("--out"), help="Folder for runs.jsonl, runs.csv, summary.json and the figures (checked before anything runs). Rerunning with the same folder resumes."),
     config: Optional[Path] = typer.Option(None, "--config", help="A TOML file with any of the keys below (scenarios, controllers, latency, ...); flags override it."),
     scenarios: Optional[str] = typer.Option(None, "--scenarios", help="Comma-separated scenarios. Default: sinusoid,rose."),
     controllers: Optional[str] = typer.Option(None, "--controllers", help="Comma-separated controllers; NAME:key=value;key=value sets parameters, e.g. ekf-snpid:variant=\"safe\". Default: ekf-snpid,pid,pid-aw."),
@@ -404,7 +508,7 @@ def sweep_cmd(
     motor_lag: Optional[str] = typer.Option(None, "--motor-lag", help="Plant realism in every cell: wheel motor time constant (bare number = ms). Default: 0."),
     odom_noise: Optional[float] = typer.Option(None, "--odom-noise", help="Plant realism in every cell: odometry noise sigma (m, rad). Default: 0."),
     bisect: bool = typer.Option(False, "--bisect", help="Also find each controller's latency margin by bisection (on the first scenario/jitter/loss, with --engine)."),
-    rrd: Optional[Path] = typer.Option(None, "--rrd", help="Also log the figures to this Rerun recording."),
+    rrd: Optional[Path] = typer.Option(None, "--rrd", parser=output_file("--rrd"), help="Also log the figures to this Rerun recording (checked before anything runs)."),
     json_out: bool = O_JSON,
 ) -> None:
     """Run a latency-injection grid: scenarios x controllers x latency x jitter x loss x seeds.
@@ -414,14 +518,17 @@ def sweep_cmd(
     results. --grid crosses controller parameters with the rest; --cluster sends the cells to a
     Dask scheduler. Writes one tidy row per run (runs.jsonl, runs.csv), a summary per controller
     (median and IQR over seeds), the latency margin at which each controller's position RMS passes
-    --threshold, and PNG figures. Progress (count, rate, time left) goes to stderr. An interrupted
-    sweep resumes where it stopped; a bad line in runs.jsonl is moved to runs.rejected.jsonl.
+    --threshold, and PNG figures. Progress (count, rate, time left) goes to stderr. SIGINT or
+    SIGTERM stops it after the cells in progress (a second one at once); every finished cell is
+    in runs.jsonl, and the same command resumes where it stopped; a bad line in runs.jsonl is
+    moved to runs.rejected.jsonl.
+
+    EXIT_CODES (1 here: a cross-check mismatch.)
     """
-    import threading
     from dataclasses import asdict, replace
 
     from snpid.cli import sweep as sw
-    from snpid.service.results import _clean, write_results
+    from snpid.service.results import _clean, results_text
 
     try:
         data = sw.load_toml(config) if config else {}
@@ -465,19 +572,28 @@ def sweep_cmd(
             client = sw.connect_cluster(cluster)
         except sw.ClusterError as exc:
             fail(str(exc))
+    from snpid.service.results import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_NOT_WRITTEN
+
+    stop, restore = _stop_on_signals()  # the first signal stops the sweep between cells, a second at once
     where = f"on the Dask cluster {cluster}" if client is not None else f"{spec.workers} in parallel"
     sys.stderr.write(f"snpid sweep: {total} runs ({spec.engine}, {where}) into {out}\n")
-    stop = threading.Event()
+    unwritten: list[str] = []
     wall0 = time.monotonic()
     try:
-        rows = sw.run_sweep(spec, out, stop=stop, cluster=client)
+        rows = sw.run_sweep(spec, out, stop=stop, cluster=client, problems=unwritten)
     except KeyboardInterrupt:
         stop.set()
-        sys.stderr.write(f"snpid sweep: interrupted; finished runs are in {out / 'runs.jsonl'}; run the same command again to resume\n")
-        raise SystemExit(130)
+        rows = None
     finally:
+        restore()
         if client is not None:
             client.close()
+    if rows is None or stop.is_set():
+        why = getattr(stop, "reason", None) or "interrupted"
+        sys.stderr.write(f"snpid sweep: {why}; finished runs are in {out / 'runs.jsonl'}; run the same command again to resume\n")
+        for line in unwritten:
+            print(f"snpid sweep: error: {line}", file=sys.stderr)
+        raise SystemExit(EXIT_NOT_WRITTEN if unwritten else EXIT_INTERRUPTED)
     wall = time.monotonic() - wall0
     keys = {c.key for c in spec.cells()}
     rows = [r for r in rows if r["key"] in keys]
@@ -488,7 +604,7 @@ def sweep_cmd(
             problems.append(f"in-process and networked runs differ: {mismatches[:3]}")
         else:
             sys.stderr.write(f"snpid sweep: cross-check passed: {min(spec.crosscheck, len(rows))} cells re-run over Zenoh in lockstep gave identical metrics\n")
-    sw.write_csv(rows, out / "runs.csv")
+    unwritten += _write_or_keep(out / "runs.csv", sw.csv_text(rows), "runs.csv")
     entries = sw.summary(rows)
     margins = sw.latency_margins(rows, spec.threshold)
     if bisect:
@@ -500,7 +616,7 @@ def sweep_cmd(
     figures = sw.plot(rows, out, spec.threshold) + sw.plot_margin_maps(rows, out, spec.threshold) + sw.plot_margin_vs_jitter(rows, out, spec.threshold)
     engines = {e: sum(r["engine"] == e for r in rows) for e in sorted({r["engine"] for r in rows})}
     report = _clean({"spec": asdict(spec), "runs": len(rows), "failed": sum(r["status"] != "ok" for r in rows), "engines": engines, "wall": wall, "cluster": cluster, "summary": entries, "margins": margins, "figures": [str(p) for p in figures], "problems": problems})
-    write_results(out / "summary.json", report)
+    unwritten += _write_or_keep(out / "summary.json", results_text(report), "summary.json", report)
     sys.stderr.write(sw.format_summary(entries, margins) + "\n")
     for p in figures:
         sys.stderr.write(f"figure: {p}\n")
@@ -508,17 +624,22 @@ def sweep_cmd(
         from snpid.service.telemetry import Telemetry, TelemetryOptions
 
         tel = Telemetry(TelemetryOptions(mode="off", rrd=rrd, recording_name=f"sweep-{out.name}"))
-        tel.start(None)
+        try:
+            tel.start(None)
+        except OSError as exc:
+            unwritten.append(str(exc))
         for p in figures:
             tel.log_plot(p.stem, p)
-        tel.close()
-        sys.stderr.write(f"figures logged to {rrd} (snpid view {rrd})\n")
+        recorded = tel.close()
+        unwritten += [f"the recording was not written: {e}" for e in recorded.errors]
+        if not recorded.errors:
+            sys.stderr.write(f"figures logged to {rrd} (snpid view {rrd})\n")
     if json_out:
         sys.stdout.write(json.dumps(report, allow_nan=False) + "\n")
-    if problems:
-        for p in problems:
-            print(f"snpid sweep: error: {p}", file=sys.stderr)
-        raise SystemExit(1)
+    for p in problems + unwritten:
+        print(f"snpid sweep: error: {p}", file=sys.stderr)
+    if unwritten or problems:
+        raise SystemExit(EXIT_NOT_WRITTEN if unwritten else EXIT_FAILED)
 
 
 def open_telemetry(rerun: RerunMode, rerun_url: str | None, rrd: Path | None, default_rrd: Path | None, copts: Any):
@@ -528,8 +649,19 @@ def open_telemetry(rerun: RerunMode, rerun_url: str | None, rrd: Path | None, de
     from snpid.service.telemetry import RunMeta, Telemetry, TelemetryOptions
 
     tel = Telemetry(TelemetryOptions(mode=rerun.value, url=rerun_url, rrd=rrd, default_rrd=default_rrd, recording_name=f"{copts.scenario}-{copts.controller}-seed{copts.seed}-{copts.mode}"))
-    tel.start(RunMeta.from_scenario(copts.resolved_scenario(), copts.controller))  # announces where it records
+    try:
+        tel.start(RunMeta.from_scenario(copts.resolved_scenario(), copts.controller))  # announces where it records, once it can
+    except OSError as exc:  # --rrd (or every place for the default recording) cannot be written: before the run
+        fail(str(exc))
     return tel
+
+
+def close_telemetry(telemetry: Any, results: dict[str, Any] | None) -> None:
+    """Close the recording; its outcome goes into ``results["recording"]`` (errors there make the exit code 3)."""
+    summary = telemetry.close()
+    if results is None:
+        return
+    results["recording"] = {"rrd": None if summary.rrd is None else str(summary.rrd), "stream": summary.stream, "ticks_logged": summary.ticks_logged, "ticks_dropped": summary.ticks_dropped, "errors": list(summary.errors)}
 
 
 def default_recording(out: Path | None, scenario: str, controller: str) -> Path:

@@ -27,7 +27,7 @@ from typing import Any
 from snpid.protocol.session import free_port
 from snpid.plant_sim.options import PlantOptions
 from snpid.service.options import ControllerOptions
-from snpid.service.results import build_results, load_results
+from snpid.service.results import build_results, exit_code, load_results
 
 log = logging.getLogger("snpid.launch")
 
@@ -229,5 +229,4 @@ def run_networked(
     elif own_workdir and results.get("status") == "failed":
         results["reason"] = f"{results.get('reason') or results.get('status')} (the processes' files are kept in {workdir})"
     results["processes"] = {"controller_exit": ctrl_code, "plant_exit": plant.proc.returncode if plant is not None else None, "port": port, "workdir": kept}
-    code = {"ok": 0, "interrupted": 130}.get(results.get("status"), 1)
-    return results, code
+    return results, exit_code(results)

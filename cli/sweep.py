@@ -17,10 +17,12 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import itertools
 import json
 import math
 import os
+import signal
 import sys
 import threading
 import time
@@ -33,10 +35,11 @@ import numpy as np
 
 from snpid.plant_sim.latency import LatencyModel
 from snpid.plant_sim.options import PlantOptions
+from snpid.protocol.outputs import OutputError, fallback_path, write_output
 from snpid.protocol.robot import AXES
 from snpid.service.controllers import CONTROLLERS
 from snpid.service.metrics import diverged, summarize
-from snpid.service.options import ControllerOptions
+from snpid.service.options import ControllerOptions, check_run_length
 from snpid.service.scenarios import get_scenario
 
 ENGINES = ("lockstep", "realtime", "inprocess", "batch")
@@ -265,6 +268,11 @@ class SweepSpec:
             raise SweepError(f"--workers must be >= 1, got {self.workers}")
         if self.duration is not None and not (self.duration > 0):
             raise SweepError(f"--duration must be > 0, got {self.duration}")
+        for scenario in self.scenarios:  # the one length rule of a run (issue 12): refused here, not in every cell
+            try:
+                check_run_length(ControllerOptions(scenario=scenario, duration=self.duration).resolved_scenario())
+            except ValueError as exc:
+                raise SweepError(str(exc)) from None
         if not (self.motor_lag >= 0 and self.odom_noise >= 0):
             raise SweepError(f"motor_lag and odom_noise must be >= 0, got {self.motor_lag}, {self.odom_noise}")
         if not (self.threshold > 0):
@@ -582,14 +590,20 @@ def _hms(seconds: float) -> str:
     return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
 
 
-def run_sweep(spec: SweepSpec, out: Path, stop: threading.Event | None = None, progress: bool = True, cluster: Any = None) -> list[dict[str, Any]]:
+def run_sweep(spec: SweepSpec, out: Path, stop: threading.Event | None = None, progress: bool = True, cluster: Any = None, problems: list[str] | None = None) -> list[dict[str, Any]]:
     """Run every cell not already in ``out/runs.jsonl``; return all rows (old and new).
 
     ``cluster``: a ``dask.distributed.Client`` (:func:`connect_cluster`) to run the tasks on; None: the local pool.
+    ``problems``: gets one line per output that could not be written (rows that ``runs.jsonl``
+    could not take are appended to a fallback file the line names; they are in the returned rows too).
     """
     spec.validate()
+    problems = [] if problems is None else problems
     out.mkdir(parents=True, exist_ok=True)
-    (out / "sweep.json").write_text(json.dumps(asdict(spec), indent=2) + "\n")
+    try:
+        write_output(out / "sweep.json", json.dumps(asdict(spec), indent=2) + "\n", what="sweep")
+    except OutputError as exc:
+        problems.append(str(exc))
     jsonl = out / "runs.jsonl"
     loaded = load_rows(jsonl)
     compact_runs(out, loaded)  # bad lines and failed rows to runs.rejected.jsonl, a clean runs.jsonl
@@ -600,13 +614,26 @@ def run_sweep(spec: SweepSpec, out: Path, stop: threading.Event | None = None, p
     stop = stop or threading.Event()
     lock = threading.Lock()
 
+    kept: list[Path] = []  # where rows go once runs.jsonl cannot take them
+
     def record(new: list[dict[str, Any]]) -> None:
         keep = [r for r in new if r.get("status") != "interrupted"]  # not recorded: a resumed sweep runs it again
         if not keep:
             return
-        with lock, jsonl.open("a") as handle:
-            handle.write("".join(json.dumps(r, allow_nan=False, default=_json_default) + "\n" for r in keep))
-            handle.flush()
+        text = "".join(json.dumps(r, allow_nan=False, default=_json_default) + "\n" for r in keep)
+        with lock:
+            try:
+                if kept:
+                    raise OSError(f"runs.jsonl failed before (the rows go to {kept[0]})")
+                with jsonl.open("a") as handle:
+                    handle.write(text)
+                    handle.flush()
+            except OSError as exc:  # a full disk: the rows go to a file elsewhere, and the sweep says so at the end
+                if not kept:
+                    kept.append(fallback_path("runs.jsonl"))
+                    problems.append(f"sweep: {jsonl}: {exc.strerror or exc}; the rows from then on are in {kept[0]} (append them to runs.jsonl to resume)")
+                with kept[0].open("a") as handle:
+                    handle.write(text)
         rows.extend(keep)
         if bar is not None:
             bar.tick(keep[-1], len(keep))
@@ -626,11 +653,15 @@ def run_sweep(spec: SweepSpec, out: Path, stop: threading.Event | None = None, p
     return rows
 
 
+def _ignore_sigint() -> None:  # pool workers: a terminal's Ctrl-C reaches the whole group; the parent stops, the cells in hand finish
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _run_locally(spec: SweepSpec, tasks: list[tuple[list[Cell], str]], record: Any, stop: threading.Event) -> None:
     """The embedded default: a local pool of ``spec.workers`` (processes for in-process work, threads for networked cells)."""
     workers = max(1, min(spec.workers, len(tasks) or 1))
     local = all(task[1] in ("inprocess", "batch") for task in tasks)
-    pool: Any = ProcessPoolExecutor(max_workers=workers) if local else ThreadPoolExecutor(max_workers=workers)
+    pool: Any = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint) if local else ThreadPoolExecutor(max_workers=workers)
     pending: set[Future] = set()
     queue = iter(tasks)
     with pool:
@@ -716,13 +747,20 @@ def crosscheck(spec: SweepSpec, rows: list[dict[str, Any]], n: int) -> list[dict
 
 
 # --------------------------------------------------------------------------- reports
-def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
+def csv_text(rows: list[dict[str, Any]]) -> str:
+    """The rows as CSV text (one column per key that any row has)."""
     columns = list(dict.fromkeys(k for r in rows for k in r))
-    with path.open("w", newline="") as handle:
-        w = csv.DictWriter(handle, fieldnames=columns)
-        w.writeheader()
-        for r in rows:
-            w.writerow(r)
+    handle = io.StringIO(newline="")
+    w = csv.DictWriter(handle, fieldnames=columns)
+    w.writeheader()
+    for r in rows:
+        w.writerow(r)
+    return handle.getvalue()
+
+
+def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
+    """Write the rows as CSV by ``snpid.protocol.outputs.write_output``'s rule (raises OutputError)."""
+    write_output(path, csv_text(rows), what="sweep")
 
 
 def group(rows: Iterable[dict[str, Any]], keys: tuple[str, ...]) -> dict[tuple, list[dict[str, Any]]]:

@@ -50,6 +50,7 @@ from snpid.protocol import messages as msg
 from snpid.protocol import zenoh_log
 from snpid.protocol.keys import Keys
 from snpid.protocol.options import UsageError, one_line, run_cli, with_options
+from snpid.protocol.outputs import OutputError, write_or_keep
 from snpid.protocol.ratelimit import RateLimitedLog
 from snpid.protocol.session import endpoint
 
@@ -299,19 +300,22 @@ class PlantNode:
         return st
 
 
-def write_status(path: Path, status: dict[str, Any]) -> None:
-    """Write ``status`` as JSON atomically (temp file + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(status, indent=1, allow_nan=False, default=str) + "\n")
-    os.replace(tmp, path)
+def write_status(path: Path, status: dict[str, Any]) -> Path:
+    """Write ``status`` as JSON by ``snpid.protocol.outputs``' rule; if that fails, to a fallback file.
+
+    Returns where it is; raises OutputError (one line, naming the fallback file) when not at ``path``.
+    """
+    text = json.dumps(status, indent=1, allow_nan=False, default=str) + "\n"
+    kept, problem = write_or_keep(path, text, what="--status-out")
+    if problem:
+        raise OutputError(problem)
+    return kept
 
 
 def run_plant(options: PlantOptions, stop_event: threading.Event | None = None) -> int:
     """Run a plant until SIGINT/SIGTERM (main thread) or ``stop_event``; return the exit code.
 
-    0 after a clean stop, 1 if the Zenoh session could not be opened or the loop failed.
+    0 after a clean stop, 1 if the Zenoh session could not be opened or the loop failed, 3 if the status could not be written.
     """
     node = PlantNode(options, stop_event)
     previous: dict[int, Any] = {}
@@ -340,9 +344,9 @@ def run_plant(options: PlantOptions, stop_event: threading.Event | None = None) 
             if options.status_out is not None:
                 try:
                     write_status(options.status_out, node.final_status())
-                except Exception as exc:  # noqa: BLE001
-                    log.error("could not write the status to %s: %s", options.status_out, exc)
-                    code = code or 1
+                except OSError as exc:  # not written where asked (kept in a fallback file if possible, which the line names)
+                    log.error("status not written: %s", exc)
+                    code = 3
             session.close()
     finally:
         for sig, handler in previous.items():
@@ -359,7 +363,7 @@ def plant_command(*, session: dict[str, Any], plant: dict[str, Any], process: di
 
     Durations take a unit (50ms, 0.2s, 250us); a bare number is milliseconds.
 
-    Exit codes: 0 after SIGINT/SIGTERM, 1 if the Zenoh session cannot be opened, 2 bad arguments.
+    Exit codes: 0 after SIGINT/SIGTERM, 1 if the Zenoh session cannot be opened, 2 bad arguments (a --status-out that cannot be written too: nothing starts), 3 the status could not be written to --status-out (it is kept in a fallback file the log names).
     """
     options = parse_values(session, plant, process)
     logging.basicConfig(level=options.log_level.upper(), stream=sys.stderr, format="%(asctime)s plant[%(process)d] %(levelname)s %(message)s")

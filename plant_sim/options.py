@@ -33,6 +33,7 @@ from typing import Any, Mapping
 
 from snpid.protocol.keys import check_robot_id
 from snpid.protocol.options import Option, OptionTable, choice, floats, integer, number, probability, text_of
+from snpid.protocol.outputs import output_file
 from snpid.protocol.robot import PRESETS, Geometry, geometry as geometry_preset
 from snpid.protocol.session import SESSION_OPTIONS, SessionConfig, endpoint
 
@@ -179,7 +180,7 @@ PLANT_PROCESS_OPTIONS = OptionTable(
         _row("seed", "--seed", 0, "Seed of every random stream (latency, loss, noise).", PLANT_PANEL, parse=integer("a seed", lo=0), metavar="N"),
         _row("mode", "--mode", "realtime", "realtime: the wall clock, odometry published at --odom-rate. lockstep: simulated time, advanced only by sim/step queries.", PROCESS_PANEL, parse=choice(MODES), metavar="MODE"),
         _row("log_level", "--log-level", "info", "What the plant logs to stderr: debug, info, warning or error.", PROCESS_PANEL, parse=choice(LOG_LEVELS), metavar="LEVEL"),
-        _row("status_out", "--status-out", None, "On exit, write the final status here (JSON, with every applied delay).", PROCESS_PANEL, parse=Path, metavar="FILE"),
+        _row("status_out", "--status-out", None, "On exit, write the final status here (JSON, with every applied delay). Checked before the plant starts (exit 2 if it cannot be written); a device or FIFO is written in place.", PROCESS_PANEL, parse=output_file("--status-out"), metavar="FILE"),
     ]
 )
 

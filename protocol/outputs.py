@@ -20,7 +20,14 @@ The rule
 :func:`check_output_path` is the same rule asked before any work starts: it
 creates (and removes) a probe file where the atomic write will put its temporary
 file, so a read-only or immutable folder, a parent that is a file or a path that
-is a folder is reported in a second, not after a ten-hour run.
+is a folder is reported in a second, not after a ten-hour run. :func:`output_file`
+and :func:`output_folder` are that check as option parsers: a command declares it
+once, on its option's row, and a bad path is a usage error (exit 2) before anything runs.
+
+If the write fails anyway (the disk filled during the run), :func:`write_or_keep`
+puts the data in a new file in the temp folder (:func:`fallback_path`) and says
+where, so the caller can report "not written; kept in X" and exit with its
+"results not written" code instead of losing them.
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ import stat
 import tempfile
 import time
 from pathlib import Path
+from typing import Callable
 
 # Paths that name streams and devices even when they resolve to a file.
 _IN_PLACE_PREFIXES = ("/dev/", "/proc/")
@@ -196,3 +204,45 @@ def fallback_path(name: str) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=f"snpid-unsaved-{Path(name).stem}-", suffix=Path(name).suffix or ".json")
     os.close(fd)
     return Path(tmp)
+
+
+def output_file(what: str) -> Callable[[str], Path]:
+    """An option parser: the text as a Path that :func:`check_output_path` accepts, else ValueError (one line)."""
+
+    def parse(text: str) -> Path:
+        try:
+            return check_output_path(text, what)
+        except OutputError as exc:
+            raise ValueError(str(exc).removeprefix(f"{what}: ")) from None
+
+    return parse
+
+
+def output_folder(what: str) -> Callable[[str], Path]:
+    """:func:`output_file` for a folder the command fills (``snpid sweep --out``)."""
+
+    def parse(text: str) -> Path:
+        try:
+            return check_output_path(text, what, directory=True)
+        except OutputError as exc:
+            raise ValueError(str(exc).removeprefix(f"{what}: ")) from None
+
+    return parse
+
+
+def write_or_keep(path: str | Path, data: bytes | str, *, what: str = "results") -> tuple[Path, str | None]:
+    """Write ``data`` to ``path``; if that fails, to a :func:`fallback_path` file instead.
+
+    Returns ``(where the data is, None)`` or ``(the fallback file, one line: what failed and
+    where the data is kept)``. Raises :class:`OutputError` only if the fallback fails too.
+    """
+    try:
+        return write_output(path, data, what=what), None
+    except OutputError as exc:
+        first = str(exc)
+    try:
+        kept = fallback_path(Path(path).name or what)
+        write_output(kept, data, what=what)
+    except OSError as exc:
+        raise OutputError(f"{first}; and no fallback file could be written either ({_reason(exc)})") from None
+    return kept, f"{first}; kept in {kept}"

@@ -41,9 +41,9 @@ from __future__ import annotations
 
 from snpid.service.telemetry.blueprint import TABS, default_blueprint
 from snpid.service.telemetry.meta import RunMeta
-from snpid.service.telemetry.recorder import Telemetry, TelemetrySummary
+from snpid.service.telemetry.recorder import Telemetry, TelemetrySummary, TickBatcher
 from snpid.service.telemetry.rows import WHEEL_SHORT, Row, tick_rows
-from snpid.service.telemetry.sinks import DEFAULT_GRPC_URL, MODES, RerunSink, TelemetryOptions, display_available, rerun_executable, resolve_sink
+from snpid.service.telemetry.sinks import DEFAULT_GRPC_URL, MODES, RerunSink, TelemetryOptions, display_available, recording_path, rerun_executable, resolve_sink
 
 __all__ = [
     "DEFAULT_GRPC_URL",
@@ -56,8 +56,10 @@ __all__ = [
     "Telemetry",
     "TelemetryOptions",
     "TelemetrySummary",
+    "TickBatcher",
     "default_blueprint",
     "display_available",
+    "recording_path",
     "rerun_executable",
     "resolve_sink",
     "tick_rows",

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import atexit
 import math
+import os
 import queue
 import sys
 import threading
@@ -24,7 +25,7 @@ from snpid.service.records import TickRecord
 from snpid.service.telemetry.blueprint import default_blueprint
 from snpid.service.telemetry.meta import RunMeta
 from snpid.service.telemetry.rows import LIMIT_COLOR, REF_COLOR, WHEEL_COLORS, RowBuilder, safe_name, series_style
-from snpid.service.telemetry.sinks import DEFAULT_GRPC_URL, RerunSink, TelemetryOptions, default_rrd, grpc_reachable, rerun_executable, resolve_sink
+from snpid.service.telemetry.sinks import DEFAULT_GRPC_URL, RerunSink, TelemetryOptions, default_rrd, grpc_reachable, recording_path, rerun_executable, resolve_sink
 
 
 @dataclass(slots=True)
@@ -83,6 +84,7 @@ class Telemetry:
         self._wall_offset = time.time() - time.monotonic()
         self._last_index: tuple[int, float, float | None] = (0, 0.0, None)
         self._ready = threading.Event()
+        self._batch_slots = threading.Semaphore(self.options.pending_batches)
 
     # ---- lifecycle -----------------------------------------------------------------
     def start(self, meta: RunMeta | Mapping[str, Any] | None = None, env: Mapping[str, str] | None = None) -> RerunSink:
@@ -101,6 +103,11 @@ class Telemetry:
                 self.sink.rrd = default_rrd(self.options)
         if self.sink.stream in ("spawn", "serve") and self.sink.port is None:
             self.sink.port = free_port()
+        if self.sink.rrd is not None:  # never announce a file that cannot be written (OutputError for --rrd)
+            explicit = self.options.rrd is not None and Path(self.options.rrd) == self.sink.rrd
+            self.sink.rrd, note = recording_path(self.sink.rrd, explicit)
+            if note:
+                self.sink.notes.append(note)
         if self.sink.stream == "spawn":
             self.sink.url = f"rerun+http://127.0.0.1:{self.sink.port}/proxy"
         elif self.sink.stream == "serve":
@@ -153,6 +160,9 @@ class Telemetry:
         )
         if th is not None and th.is_alive():
             summary.errors.append("telemetry thread still busy after the close timeout: the recording may be incomplete")
+            _let_the_process_exit()
+        elif summary.rrd is not None and not summary.errors and not _nonempty(summary.rrd):
+            summary.errors.append(f"the recording {summary.rrd} was not written")
         else:
             try:
                 atexit.unregister(self.close)
@@ -183,11 +193,21 @@ class Telemetry:
             return
         self._q.put(("event", level, str(text), t, time.time()))
 
-    def log_batch(self, records: Sequence[TickRecord]) -> None:
-        """Queue many ticks at once, sent column-wise with ``rr.send_columns`` (never dropped)."""
+    def log_batch(self, records: Sequence[TickRecord], wait: bool = False) -> None:
+        """Queue many ticks at once, sent column-wise with ``rr.send_columns`` (never dropped).
+
+        ``wait``: first wait while ``pending_batches`` waited-for batches are still queued, so a
+        producer faster than Rerun (an in-process run) is held back instead of filling memory.
+        Not from a signal handler.
+        """
         if not self._active or self._closing or not records:
             return
-        self._q.put(("batch", list(records)))
+        if wait:
+            while not self._batch_slots.acquire(timeout=0.5):
+                if self._thread is None or not self._thread.is_alive():  # nobody drains: do not hang the run
+                    wait = False
+                    break
+        self._q.put(("batch", list(records), wait))
 
     def log_plot(self, name: str, image: bytes | str | Path, *, t: float | None = None, media_type: str | None = None) -> None:
         """Log a figure (PNG/JPEG bytes or a path) as ``plots/<name>``; static unless ``t`` is given."""
@@ -263,10 +283,14 @@ class Telemetry:
                     break
                 try:
                     if msg[0] == "batch":
-                        if self._rec is not None:
-                            self._send_columns(rr, builder, msg[1], styled)
-                            st.ticks_logged += len(msg[1])
-                            st.batches += 1
+                        try:
+                            if self._rec is not None:
+                                self._send_columns(rr, builder, msg[1], styled)
+                                st.ticks_logged += len(msg[1])
+                                st.batches += 1
+                        finally:
+                            if msg[2]:
+                                self._batch_slots.release()
                     elif msg[0] == "event":
                         _, level, text, t, wall = msg
                         if self._rec is not None:
@@ -327,7 +351,8 @@ class Telemetry:
                 sink.notes.append(f"spawning the viewer failed ({exc}); saving a file instead")
                 sink.stream = None
                 if sink.rrd is None:
-                    sink.rrd = default_rrd(opts)
+                    sink.rrd, note = recording_path(default_rrd(opts), explicit=False)
+                    sink.notes += [note] if note else []
                     sink.rrd.parent.mkdir(parents=True, exist_ok=True)
         elif sink.stream == "connect":
             sinks.append(rr.GrpcSink(sink.url))
@@ -341,7 +366,11 @@ class Telemetry:
                 bp = default_blueprint(meta)
             except Exception as exc:  # a broken layout must not cost the data
                 self._stats.errors.append(f"building the blueprint failed: {exc!r}")
-        rec.set_sinks(*sinks, default_blueprint=bp)
+        # The blueprint goes after the sinks, as the default: Rerun 0.41's set_sinks(default_blueprint=...)
+        # onto a FileSink whose disk fills while it writes blocks for ever (measured on a 12 KiB tmpfs, 4 of 5).
+        rec.set_sinks(*sinks)
+        if bp is not None:
+            rec.send_blueprint(bp, make_active=False, make_default=True)
         self._rec = rec
         name = opts.recording_name or " ".join(p for p in (meta.scenario, meta.controller) if p) or "snpid run"
         rec.send_recording_name(name)
@@ -471,6 +500,48 @@ class Telemetry:
         self._rec.log("timing/telemetry_dropped", rr.Scalars([float(dropped)]))
         self._log_event(rr, "WARN", f"telemetry fell behind: {dropped} tick records dropped so far (queue full)", None, time.time())
         self._stats.events += 1
+
+
+class TickBatcher:
+    """An ``on_tick`` for runs faster than real time: ticks to telemetry in batches of ``size``.
+
+    Each batch goes with ``log_batch(..., wait=True)``: nothing is dropped (``log_tick`` drops
+    when the thread falls behind) and nothing piles up (the run waits while the thread is a few
+    batches behind), so an in-process run of any length records every tick in bounded memory.
+    Call :meth:`flush` at the end.
+    """
+
+    def __init__(self, telemetry: "Telemetry", size: int = 512) -> None:
+        self.telemetry = telemetry
+        self.size = max(1, int(size))
+        self._buf: list[TickRecord] = []
+
+    def __call__(self, record: TickRecord) -> None:
+        self._buf.append(record)
+        if len(self._buf) >= self.size:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._buf:
+            batch, self._buf = self._buf, []
+            self.telemetry.log_batch(batch, wait=True)
+
+
+def _let_the_process_exit() -> None:
+    """Rerun's exit hook waits for its sinks; with our thread stuck inside Rerun it would wait for ever."""
+    try:
+        import rerun as rr
+
+        rr.unregister_shutdown()
+    except Exception:  # pragma: no cover
+        pass
+
+
+def _nonempty(path: Path) -> bool:
+    try:
+        return os.stat(path).st_size > 0
+    except OSError:
+        return False
 
 
 def _columns(rr: Any, np: Any, kind: str, payloads: list[Any]) -> Any:

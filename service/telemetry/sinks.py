@@ -50,6 +50,7 @@ class TelemetryOptions:
     port: int | None = None  # spawn/serve port; None picks a free one
     bind: str = "127.0.0.1"  # serve: address to listen on
     queue_size: int = 1024  # pending messages before log_tick drops
+    pending_batches: int = 4  # log_batch(wait=True) waits while this many such batches are queued
     column_threshold: int = 8  # ticks in hand from which the thread uses send_columns instead of rr.log
     group_ticks: int = 1  # streaming: log ticks in groups of this many (latency group*dt, ~10x cheaper at 10)
     blueprint: bool = True  # send the default dashboard blueprint
@@ -230,3 +231,31 @@ def default_rrd(options: TelemetryOptions) -> Path:
         return Path(options.default_rrd)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     return Path.cwd() / f"snpid-{stamp}.rrd"
+
+
+def recording_path(path: Path, explicit: bool) -> tuple[Path, str | None]:
+    """Where a recording meant for ``path`` can be saved, and a note when it is elsewhere.
+
+    ``explicit`` (``--rrd``): ``path`` or :class:`~snpid.protocol.outputs.OutputError`; a user
+    who named a file wants that file or an error, not a file somewhere else. Otherwise (the
+    ``--rerun auto`` default beside the results or in the current folder) a path that cannot be
+    written falls back to a new file in the temp folder, and the note says why; OutputError only
+    if that fails too. A run is not refused for a recording nobody asked for by name.
+    """
+    from snpid.protocol.outputs import OutputError, check_output_path
+
+    if explicit:
+        return check_output_path(path, "--rrd"), None
+    try:
+        return check_output_path(path, "recording"), None
+    except OutputError as exc:
+        import tempfile
+
+        fd, other = tempfile.mkstemp(prefix=f"{path.stem}-", suffix=".rrd")
+        os.close(fd)
+        os.unlink(other)  # Rerun creates it; the name is ours
+        try:
+            check_output_path(other, "recording")
+        except OutputError as again:
+            raise OutputError(f"--rerun: the recording can be saved neither to {path} ({str(exc).split(': ', 2)[-1]}) nor to {other} ({str(again).split(': ', 2)[-1]}); pass --rrd FILE or --rerun off") from None
+        return Path(other), f"cannot save the recording in {os.path.abspath(path.parent)} ({str(exc).split(': ', 2)[-1]}); saving it to {other} instead"

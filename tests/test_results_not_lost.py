@@ -1,0 +1,229 @@
+"""Results are never lost, and writing them never destroys anything (issue 12), through the real commands.
+
+Each case runs ``snpid`` (or the plant) as a user would: output paths that cannot be written are
+refused before anything runs; a write that fails after the run keeps the results in a fallback
+file and says so with exit code 3; a recording that cannot be written is an error; SIGINT and
+SIGTERM leave results in every mode; a stopped paper or sweep keeps what finished. Immutable
+folders (``chattr +i``) and a small tmpfs need root: those cases are skipped, with the reason,
+elsewhere. The file rule itself (devices, FIFOs, symlinks) is ``tests/test_outputs.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+from typing import Iterator
+
+import pytest
+
+from _snpid_procs import plant_cmd, procs, snpid_cmd, wait_for  # noqa: F401 - procs is a fixture
+
+pytestmark = pytest.mark.integration
+IS_ROOT = os.geteuid() == 0
+
+
+# ----------------------------------------------------------------------------- fixtures
+@pytest.fixture
+def immutable(tmp_path: Path) -> Iterator[Path]:
+    """An empty folder nobody, root included, can create files in (``chattr +i``)."""
+    folder = tmp_path / "frozen"
+    folder.mkdir()
+    if shutil.which("chattr") is None or subprocess.run(["chattr", "+i", str(folder)], capture_output=True).returncode != 0:
+        pytest.skip("chattr +i is not possible here (needs root and a file system that supports it)")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["chattr", "-i", str(folder)], check=True)
+
+
+@pytest.fixture
+def tiny_disk(tmp_path: Path) -> Iterator[Path]:
+    """A 12 KiB tmpfs: room for the pre-check's probe, not for a results file with --series or a recording."""
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    if not IS_ROOT or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=12k", "tmpfs", str(mnt)], capture_output=True).returncode != 0:
+        pytest.skip("mounting a 12 KiB tmpfs needs root")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], check=True)
+
+
+@pytest.fixture
+def env(tmp_path: Path, subprocess_env: dict[str, str]) -> dict[str, str]:
+    """The children's environment: a temp folder of the test's own (fallback files, snpid-run-* folders land there), no display."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    e = {k: v for k, v in subprocess_env.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    e["TMPDIR"] = str(tmp)
+    return e
+
+
+def _unsaved(env: dict[str, str]) -> list[Path]:
+    return sorted(Path(env["TMPDIR"]).glob("snpid-unsaved-*"))
+
+
+# ----------------------------------------------------------------------------- checked before anything runs
+def test_output_paths_that_cannot_be_written_are_refused_before_anything_runs(tmp_path: Path, env: dict[str, str]) -> None:
+    (tmp_path / "a-file").write_text("x")
+    folder = tmp_path / "a-folder"
+    folder.mkdir()
+    blocked = tmp_path / "a-file" / "r.json"  # a parent that is a file
+    cases = [
+        (["run", "sinusoid", "--mode", "inprocess", "--out", str(folder)], f"{folder}: is a folder"),
+        (["run", "sinusoid", "--mode", "lockstep", "--out", str(blocked)], "is not a folder"),
+        (["run", "sinusoid", "--mode", "realtime", "--rrd", str(blocked)], "'--rrd'"),
+        (["controller", "sinusoid", "--out", str(folder)], "is a folder"),
+        (["plant", "--status-out", str(blocked)], "'--status-out'"),
+        (["sweep", "--out", str(tmp_path / "a-file"), "--engine", "inprocess"], "exists and is not a folder"),
+        (["sweep", "--out", str(tmp_path / "sw"), "--rrd", str(folder)], "'--rrd'"),
+        (["paper", "--scenarios", "sinusoid", "--out", str(folder)], "is a folder"),
+        (["run", "sinusoid", "--mode", "lockstep", "--duration", "1e300"], "longest run accepted, 1e+06 s"),
+        (["run", "sinusoid", "--mode", "inprocess", "--duration", "1000001"], "longest run accepted"),
+        (["sweep", "--out", str(tmp_path / "sw"), "--duration", "2e6"], "longest run accepted"),
+    ]
+    _all_refused(cases, env, tmp_path)
+    assert not list(Path(env["TMPDIR"]).iterdir()), "a run folder was made: something started"
+    assert not (tmp_path / "sw").exists()
+
+
+def test_an_immutable_folder_is_refused_for_every_output_before_anything_runs(tmp_path: Path, env: dict[str, str], immutable: Path) -> None:
+    cases = [
+        (["run", "sinusoid", "--mode", "lockstep", "--out", str(immutable / "r.json")], "Operation not permitted"),
+        (["run", "sinusoid", "--mode", "inprocess", "--rrd", str(immutable / "r.rrd")], "cannot create files in"),
+        (["plant", "--status-out", str(immutable / "s.json")], "cannot create files in"),
+        (["sweep", "--out", str(immutable / "sweep"), "--engine", "inprocess"], "cannot create files in"),
+        (["paper", "--out", str(immutable / "p.json")], "cannot create files in"),
+    ]
+    _all_refused(cases, env, tmp_path)
+
+
+def _all_refused(cases: list[tuple[list[str], str]], env: dict[str, str], cwd: Path) -> None:
+    """Each is exit 2, one line on stderr naming the needle, nothing on stdout."""
+    failures = []
+    for start in range(0, len(cases), 4):  # a few at a time: the interpreter start dominates
+        batch = [(args, needle, subprocess.Popen(snpid_cmd(*args), cwd=cwd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)) for args, needle in cases[start : start + 4]]
+        for args, needle, proc in batch:
+            try:
+                out, err = proc.communicate(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                out, err = proc.communicate()
+                failures.append(f"snpid {' '.join(args)}: still running after 60 s (it started a run)")
+                continue
+            lines = [line for line in err.splitlines() if line.strip()]
+            if proc.returncode != 2 or len(lines) != 1 or needle not in lines[0] or out.strip():
+                failures.append(f"snpid {' '.join(args)}: exit {proc.returncode}, stdout {out[:100]!r}, stderr {err[-500:]!r} (wanted one line with {needle!r})")
+    assert not failures, "\n".join(failures)
+
+
+# ----------------------------------------------------------------------------- a write that fails after the run
+@pytest.mark.parametrize("mode", ["inprocess", "lockstep"])
+def test_results_that_cannot_be_written_after_the_run_are_kept_printed_and_exit_3(mode: str, procs, env: dict[str, str], tiny_disk: Path) -> None:
+    """--out passes the check (the disk has room for a probe), the 17 KB results with --series do not fit."""
+    procs.env = env
+    out = tiny_disk / "r.json"
+    p = procs.start("run", snpid_cmd("run", "sinusoid", "--mode", mode, "--duration", "5", "--series", "--rerun", "off", "--out", str(out), "--json"))
+    assert p.wait(180) == 3, p.stderr()
+    printed = p.json_stdout()  # --json still reaches stdout
+    err = p.stderr()
+    assert "rms" in err and "sinusoid / ekf-snpid" in err  # the table is still printed
+    [kept] = _unsaved(env)
+    assert f"results not written: results: {out}: No space left on device; kept in {kept}" in err
+    assert json.loads(kept.read_text()) == printed and printed["status"] == "ok" and len(printed["series"]["t"]) > 90
+    assert not out.exists() and "Traceback" not in err
+
+
+def test_a_plant_status_that_cannot_be_written_is_kept_and_exit_3(procs, free_port: int, env: dict[str, str], tiny_disk: Path) -> None:
+    (tiny_disk / "filler").write_bytes(b"x" * 8192)  # leaves one page: the probe fits, a status with 1000 delays does not
+    procs.env = env
+    status = tiny_disk / "status.json"
+    plant = procs.start("plant", plant_cmd(free_port, "--odom-rate", "500", "--status-out", str(status)))
+    wait_for(lambda: "ready" in plant.stderr(), 60, "the plant to start", procs)
+    time.sleep(2.0)  # ~1000 odometry messages through the delay queue (their delays are in the status)
+    plant.signal(signal.SIGTERM)
+    assert plant.wait(60) == 3, plant.stderr()
+    [kept] = _unsaved(env)
+    saved = json.loads(kept.read_text())
+    assert saved["stop_reason"] == "SIGTERM received" and len(saved["delays"]["odom"]) > 100
+    assert f"status not written: --status-out: {status}: No space left on device; kept in {kept}" in plant.stderr()
+
+
+# ----------------------------------------------------------------------------- recordings
+@pytest.mark.parametrize("mode", ["inprocess", "lockstep"])
+def test_a_recording_that_fails_mid_run_is_an_error_and_exit_3(mode: str, procs, env: dict[str, str], tiny_disk: Path, tmp_path: Path) -> None:
+    """Rerun's FileSink fails once the 12 KiB disk is full (a 5 s recording is ~500 KB): said, and exit 3; the results are written."""
+    procs.env = env
+    rrd, out = tiny_disk / "r.rrd", tmp_path / "r.json"
+    p = procs.start("run", snpid_cmd("run", "sinusoid", "--mode", mode, "--duration", "5", "--rerun", "off", "--rrd", str(rrd), "--out", str(out)))
+    assert p.wait(180) == 3, p.stderr()
+    results = json.loads(out.read_text())
+    assert results["status"] == "ok" and results["recording"]["rrd"] == str(rrd) and results["recording"]["errors"]
+    assert "snpid: error: the recording was not written: flush failed" in p.stderr(), p.stderr()
+
+
+@pytest.mark.parametrize("mode", ["inprocess", "lockstep"])
+def test_rerun_auto_in_a_read_only_folder_records_to_the_temp_folder_and_says_so(mode: str, procs, env: dict[str, str], immutable: Path) -> None:
+    procs.env = env
+    p = procs.start("run", snpid_cmd("run", "sinusoid", "--mode", mode, "--duration", "2", "--controller", "pid", "--json"), cwd=immutable)
+    assert p.wait(180) == 0, p.stderr()
+    rec = p.json_stdout()["recording"]
+    where = Path(rec["rrd"])
+    assert where.parent == Path(env["TMPDIR"]) and where.stat().st_size > 0 and rec["errors"] == []
+    assert f"cannot save the recording in {immutable} (cannot create files in" in p.stderr() and f"saving it to {where} instead" in p.stderr()
+
+
+# ----------------------------------------------------------------------------- signals
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_to_an_in_process_run_writes_its_results_and_recording(signum: int, procs, env: dict[str, str], tmp_path: Path) -> None:
+    procs.env = env
+    out, rrd = tmp_path / "r.json", tmp_path / "r.rrd"
+    p = procs.start("run", snpid_cmd("run", "sinusoid", "--mode", "inprocess", "--duration", "1e5", "--rerun", "off", "--rrd", str(rrd), "--out", str(out), "--json"))
+    wait_for(lambda: "rerun: saving the recording" in p.stderr(), 60, "the run to start", procs)  # said once the handlers are in
+    time.sleep(0.5)  # into the run (a signal before its first tick is handled the same way: 0 ticks done)
+    p.signal(signum)
+    assert p.wait(120) == 130, p.stderr()
+    results = json.loads(out.read_text())
+    name = signal.Signals(signum).name
+    assert results["status"] == "interrupted" and results["reason"].startswith(f"{name} received; stopped after ")
+    assert p.json_stdout() == results and results["metrics"]["samples"] < 2_000_000
+    assert results["recording"]["errors"] == [] and rrd.stat().st_size > 0
+
+
+def test_a_stopped_paper_run_keeps_the_runs_that_finished(procs, env: dict[str, str], tmp_path: Path) -> None:
+    """Ctrl-C reaches the whole process group (the pool's workers too): the parent stops between runs."""
+    procs.env = env
+    out = tmp_path / "paper.json"
+    p = procs.start("paper", snpid_cmd("paper", "--scenarios", "sinusoid,rose", "--seeds", "40", "--workers", "2", "--out", str(out), "--json"))
+    wait_for(lambda: "snpid paper:" in p.stderr(), 60, "the study to start", procs)
+    os.killpg(p.pid, signal.SIGINT)
+    assert p.wait(180) == 130, p.stderr()
+    study = json.loads(out.read_text())
+    assert p.json_stdout() == study and study["status"] == "interrupted" and "SIGINT received after" in study["reason"]
+    total = int(study["reason"].split(" of ")[1].split()[0])
+    assert len(study["runs"]) < total and all("rms" in r and "label" in r for r in study["runs"])
+    assert "Traceback" not in p.stderr()
+
+
+def test_a_stopped_in_process_sweep_keeps_every_finished_cell_and_resumes(procs, env: dict[str, str], tmp_path: Path) -> None:
+    procs.env = env
+    out = tmp_path / "sweep"
+    args = ["sweep", "--out", str(out), "--engine", "inprocess", "--scenarios", "sinusoid", "--controllers", "pid", "--latency", "0,10,20,30,40,50,60,70ms", "--seeds", "12", "--duration", "10", "--crosscheck", "0", "--workers", "2"]
+    p = procs.start("sweep", snpid_cmd(*args))
+    jsonl = out / "runs.jsonl"
+    wait_for(lambda: jsonl.exists() and jsonl.read_text().count("\n") >= 2, 120, "cells to finish", procs)
+    os.killpg(p.pid, signal.SIGINT)
+    assert p.wait(120) == 130, p.stderr()
+    assert "SIGINT received; finished runs are in" in p.stderr() and "Traceback" not in p.stderr()
+    done = [json.loads(line) for line in jsonl.read_text().splitlines()]
+    assert 2 <= len(done) < 96 and len({r["key"] for r in done}) == len(done)
+    again = procs.start("resume", snpid_cmd(*args))
+    assert again.wait(300) == 0, again.stderr()
+    rows = [json.loads(line) for line in jsonl.read_text().splitlines()]
+    assert len(rows) == len({r["key"] for r in rows}) == 96  # every cell once: none lost, none twice
+    assert {r["key"] for r in done} <= {r["key"] for r in rows}
