@@ -613,7 +613,11 @@ def sweep_cmd(
                 continue
             base = next(c for c in spec.cells() if c.scenario == m["scenario"] and c.controller == m["controller"] and c.jitter == m["jitter"] and c.loss == m["loss"])
             m["bisected"] = sw.bisect_margin(base, spec.threshold, spec.seeds, spec.engine, hi=max(spec.latency) * 2 or 0.4)
-    figures = sw.plot(rows, out, spec.threshold) + sw.plot_margin_maps(rows, out, spec.threshold) + sw.plot_margin_vs_jitter(rows, out, spec.threshold)
+    try:
+        figures = sw.plot(rows, out, spec.threshold) + sw.plot_margin_maps(rows, out, spec.threshold) + sw.plot_margin_vs_jitter(rows, out, spec.threshold)
+    except OSError as exc:  # a full disk: the numbers matter more than the pictures
+        figures = []
+        unwritten.append(f"figures not written: {exc}")
     engines = {e: sum(r["engine"] == e for r in rows) for e in sorted({r["engine"] for r in rows})}
     report = _clean({"spec": asdict(spec), "runs": len(rows), "failed": sum(r["status"] != "ok" for r in rows), "engines": engines, "wall": wall, "cluster": cluster, "summary": entries, "margins": margins, "figures": [str(p) for p in figures], "problems": problems})
     unwritten += _write_or_keep(out / "summary.json", results_text(report), "summary.json", report)

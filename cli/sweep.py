@@ -622,6 +622,7 @@ def run_sweep(spec: SweepSpec, out: Path, stop: threading.Event | None = None, p
             return
         text = "".join(json.dumps(r, allow_nan=False, default=_json_default) + "\n" for r in keep)
         with lock:
+            size = jsonl.stat().st_size if jsonl.exists() else 0
             try:
                 if kept:
                     raise OSError(f"runs.jsonl failed before (the rows go to {kept[0]})")
@@ -629,6 +630,10 @@ def run_sweep(spec: SweepSpec, out: Path, stop: threading.Event | None = None, p
                     handle.write(text)
                     handle.flush()
             except OSError as exc:  # a full disk: the rows go to a file elsewhere, and the sweep says so at the end
+                try:
+                    os.truncate(jsonl, size)  # no torn last line: each row is in exactly one of the two files
+                except OSError:
+                    pass
                 if not kept:
                     kept.append(fallback_path("runs.jsonl"))
                     problems.append(f"sweep: {jsonl}: {exc.strerror or exc}; the rows from then on are in {kept[0]} (append them to runs.jsonl to resume)")
@@ -870,6 +875,13 @@ def format_summary(entries: list[dict[str, Any]], margins: list[dict[str, Any]])
     return "\n".join(lines)
 
 
+def save_figure(fig: Any, path: Path) -> None:
+    """A figure as PNG by ``write_output``'s rule (an old figure is replaced atomically, never half-overwritten)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    write_output(path, buf.getvalue(), what="figure")
+
+
 def plot(rows: list[dict[str, Any]], out: Path, threshold: float) -> list[Path]:
     """RMS of each pose error against latency per controller, median with the IQR band; one PNG per (scenario, jitter, loss)."""
     try:
@@ -909,7 +921,7 @@ def plot(rows: list[dict[str, Any]], out: Path, threshold: float) -> list[Path]:
         fig.suptitle(f"{scenario}: tracking error vs latency (jitter {1000 * jitter:.0f} ms, loss {loss:.2f}); median over seeds, band = IQR, x = diverged")
         fig.tight_layout()
         path = out / f"rms_vs_latency_{scenario}_j{1000 * jitter:.0f}ms_l{loss:.2f}.png"
-        fig.savefig(path, dpi=110)
+        save_figure(fig, path)
         plt.close(fig)
         paths.append(path)
     return paths
@@ -993,7 +1005,7 @@ def plot_margin_maps(rows: list[dict[str, Any]], out: Path, threshold: float) ->
             fig.suptitle(f"{scenario}, {name}: latency margin over {xcol[5:]} x {ycol[5:]} (jitter {1000 * jitter:.0f} ms, loss {loss:.2f}; {len(mine)} runs; 0 = above at 0 ms, Nd = diverges by the next grid latency)", fontsize=10)
             fig.tight_layout()
             path = out / f"margin_map_{scenario}_{name}_j{1000 * jitter:.0f}ms_l{loss:.2f}.png"
-            fig.savefig(path, dpi=110)
+            save_figure(fig, path)
             plt.close(fig)
             paths.append(path)
     return paths
@@ -1030,7 +1042,7 @@ def plot_margin_vs_jitter(rows: list[dict[str, Any]], out: Path, threshold: floa
         fig.suptitle(f"{scenario}: latency margin against jitter (loss {loss:.2f})")
         fig.tight_layout()
         path = out / f"margin_vs_jitter_{scenario}_l{loss:.2f}.png"
-        fig.savefig(path, dpi=110)
+        save_figure(fig, path)
         plt.close(fig)
         paths.append(path)
     return paths

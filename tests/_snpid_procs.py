@@ -246,3 +246,37 @@ def rerun_verify(path: Path) -> subprocess.CompletedProcess:
     from snpid.service.telemetry import rerun_executable
 
     return subprocess.run([rerun_executable(), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+
+
+def one_line_usage_errors(cases: list[tuple[list[str], str]], env: dict[str, str], cwd: Path, batch: int = 4) -> list[str]:
+    """Run ``snpid ARGS`` for each ``(ARGS, needle)``, a few at a time; what is wrong with each.
+
+    Each must exit 2 with one line on stderr that says error and names the needle, no traceback,
+    nothing on stdout, within 60 s (a usage error is found before anything runs).
+    """
+    failures = []
+    for start in range(0, len(cases), batch):  # a few at a time on 2 cores: interpreter start-up dominates
+        running = [(args, needle, subprocess.Popen(snpid_cmd(*args), cwd=cwd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)) for args, needle in cases[start : start + batch]]
+        for args, needle, proc in running:
+            try:
+                out, err = proc.communicate(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                out, err = proc.communicate()
+                failures.append(f"snpid {' '.join(args)}: still running after 60 s (it started a run?)")
+                continue
+            lines = [line for line in err.splitlines() if line.strip()]
+            problems = []
+            if proc.returncode != 2:
+                problems.append(f"exit code {proc.returncode}")
+            if "Traceback" in err:
+                problems.append("a traceback")
+            if len(lines) != 1:
+                problems.append(f"{len(lines)} lines on stderr")
+            elif needle not in lines[0] or "error" not in lines[0]:
+                problems.append(f"the line does not name {needle!r}")
+            if out.strip():
+                problems.append(f"stdout not empty: {out[:200]!r}")
+            if problems:
+                failures.append(f"snpid {' '.join(args)}: {', '.join(problems)}\n    stderr: {err[-600:]!r}")
+    return failures

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from _snpid_procs import one_line_usage_errors
 from conftest import REPO_ROOT
 
 pytestmark = pytest.mark.integration
@@ -87,31 +88,7 @@ def cases(tmp: Path) -> list[tuple[list[str], str]]:
 
 def test_bad_arguments_and_config_files_are_one_line_exit_2(tmp_path, subprocess_env) -> None:
     todo = cases(tmp_path)
-    failures = []
-    for start in range(0, len(todo), 4):  # 4 at a time on 2 cores: interpreter start-up dominates
-        batch = [(args, needle, subprocess.Popen([sys.executable, "-m", "snpid.cli", *args], cwd=tmp_path, env=subprocess_env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)) for args, needle in todo[start : start + 4]]
-        for args, needle, proc in batch:
-            try:
-                out, err = proc.communicate(timeout=60)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                out, err = proc.communicate()
-                failures.append(f"snpid {' '.join(args)}: still running after 60 s (it started a run?)")
-                continue
-            lines = [line for line in err.splitlines() if line.strip()]
-            problems = []
-            if proc.returncode != 2:
-                problems.append(f"exit code {proc.returncode}")
-            if "Traceback" in err:
-                problems.append("a traceback")
-            if len(lines) != 1:
-                problems.append(f"{len(lines)} lines on stderr")
-            elif needle not in lines[0] or "error" not in lines[0]:
-                problems.append(f"the line does not name {needle!r}")
-            if out.strip():
-                problems.append(f"stdout not empty: {out[:200]!r}")
-            if problems:
-                failures.append(f"snpid {' '.join(args)}: {', '.join(problems)}\n    stderr: {err[-600:]!r}")
+    failures = one_line_usage_errors(todo, subprocess_env, tmp_path)
     assert not failures, "\n".join(failures)
     print(f"{len(todo)} bad invocations: each one line, exit 2")
 

@@ -16,29 +16,37 @@ import shutil
 import signal
 import subprocess
 import time
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
 import pytest
 
-from _snpid_procs import plant_cmd, procs, snpid_cmd, wait_for  # noqa: F401 - procs is a fixture
+from _snpid_procs import one_line_usage_errors, plant_cmd, procs, snpid_cmd, wait_for  # noqa: F401 - procs is a fixture
 
 pytestmark = pytest.mark.integration
 IS_ROOT = os.geteuid() == 0
 
 
 # ----------------------------------------------------------------------------- fixtures
+@contextmanager
+def _privileged(setup: list[str], undo: list[str], reason: str) -> Iterator[None]:
+    """Run ``setup`` (skip the test with ``reason`` if it fails), then ``undo`` whatever happens."""
+    if shutil.which(setup[0]) is None or subprocess.run(setup, capture_output=True).returncode != 0:
+        pytest.skip(reason)
+    try:
+        yield
+    finally:
+        subprocess.run(undo, check=True)
+
+
 @pytest.fixture
 def immutable(tmp_path: Path) -> Iterator[Path]:
     """An empty folder nobody, root included, can create files in (``chattr +i``)."""
     folder = tmp_path / "frozen"
     folder.mkdir()
-    if shutil.which("chattr") is None or subprocess.run(["chattr", "+i", str(folder)], capture_output=True).returncode != 0:
-        pytest.skip("chattr +i is not possible here (needs root and a file system that supports it)")
-    try:
+    with _privileged(["chattr", "+i", str(folder)], ["chattr", "-i", str(folder)], "chattr +i is not possible here (needs root and a file system that supports it)"):
         yield folder
-    finally:
-        subprocess.run(["chattr", "-i", str(folder)], check=True)
 
 
 @pytest.fixture
@@ -46,12 +54,10 @@ def tiny_disk(tmp_path: Path) -> Iterator[Path]:
     """A 12 KiB tmpfs: room for the pre-check's probe, not for a results file with --series or a recording."""
     mnt = tmp_path / "small"
     mnt.mkdir()
-    if not IS_ROOT or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=12k", "tmpfs", str(mnt)], capture_output=True).returncode != 0:
+    if not IS_ROOT:
         pytest.skip("mounting a 12 KiB tmpfs needs root")
-    try:
+    with _privileged(["mount", "-t", "tmpfs", "-o", "size=12k", "tmpfs", str(mnt)], ["umount", "-l", str(mnt)], "mounting a 12 KiB tmpfs failed"):
         yield mnt
-    finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=True)
 
 
 @pytest.fixture
@@ -87,7 +93,8 @@ def test_output_paths_that_cannot_be_written_are_refused_before_anything_runs(tm
         (["run", "sinusoid", "--mode", "inprocess", "--duration", "1000001"], "longest run accepted"),
         (["sweep", "--out", str(tmp_path / "sw"), "--duration", "2e6"], "longest run accepted"),
     ]
-    _all_refused(cases, env, tmp_path)
+    failures = one_line_usage_errors(cases, env, tmp_path)
+    assert not failures, "\n".join(failures)
     assert not list(Path(env["TMPDIR"]).iterdir()), "a run folder was made: something started"
     assert not (tmp_path / "sw").exists()
 
@@ -100,25 +107,7 @@ def test_an_immutable_folder_is_refused_for_every_output_before_anything_runs(tm
         (["sweep", "--out", str(immutable / "sweep"), "--engine", "inprocess"], "cannot create files in"),
         (["paper", "--out", str(immutable / "p.json")], "cannot create files in"),
     ]
-    _all_refused(cases, env, tmp_path)
-
-
-def _all_refused(cases: list[tuple[list[str], str]], env: dict[str, str], cwd: Path) -> None:
-    """Each is exit 2, one line on stderr naming the needle, nothing on stdout."""
-    failures = []
-    for start in range(0, len(cases), 4):  # a few at a time: the interpreter start dominates
-        batch = [(args, needle, subprocess.Popen(snpid_cmd(*args), cwd=cwd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)) for args, needle in cases[start : start + 4]]
-        for args, needle, proc in batch:
-            try:
-                out, err = proc.communicate(timeout=60)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                out, err = proc.communicate()
-                failures.append(f"snpid {' '.join(args)}: still running after 60 s (it started a run)")
-                continue
-            lines = [line for line in err.splitlines() if line.strip()]
-            if proc.returncode != 2 or len(lines) != 1 or needle not in lines[0] or out.strip():
-                failures.append(f"snpid {' '.join(args)}: exit {proc.returncode}, stdout {out[:100]!r}, stderr {err[-500:]!r} (wanted one line with {needle!r})")
+    failures = one_line_usage_errors(cases, env, tmp_path)
     assert not failures, "\n".join(failures)
 
 
@@ -227,3 +216,19 @@ def test_a_stopped_in_process_sweep_keeps_every_finished_cell_and_resumes(procs,
     rows = [json.loads(line) for line in jsonl.read_text().splitlines()]
     assert len(rows) == len({r["key"] for r in rows}) == 96  # every cell once: none lost, none twice
     assert {r["key"] for r in done} <= {r["key"] for r in rows}
+
+
+def test_a_sweep_whose_disk_fills_keeps_every_row_once_and_exit_3(procs, env: dict[str, str], tiny_disk: Path) -> None:
+    procs.env = env
+    out = tiny_disk / "sweep"
+    p = procs.start("sweep", snpid_cmd("sweep", "--out", str(out), "--engine", "inprocess", "--scenarios", "sinusoid", "--controllers", "pid", "--latency", "0,10,20,30ms", "--seeds", "4", "--duration", "2", "--crosscheck", "0", "--workers", "1"))
+    assert p.wait(180) == 3, p.stderr()
+    err = p.stderr()
+    [rows_kept] = [f for f in _unsaved(env) if f.name.startswith("snpid-unsaved-runs-") and f.suffix == ".jsonl"]
+    assert f"the rows from then on are in {rows_kept}" in err and "summary.json not written" in err and "Traceback" not in err
+    here = [json.loads(line) for line in (out / "runs.jsonl").read_text().splitlines()]  # every line whole: no torn row
+    there = [json.loads(line) for line in rows_kept.read_text().splitlines()]
+    keys = [r["key"] for r in here + there]
+    assert here and there and len(keys) == len(set(keys)) == 16  # each cell in exactly one of the two files
+    summary = [f for f in _unsaved(env) if f.name.startswith("snpid-unsaved-summary-")]
+    assert len(summary) == 1 and json.loads(summary[0].read_text())["runs"] == 16
