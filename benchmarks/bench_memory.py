@@ -5,7 +5,7 @@ its wall time are read by this process. At each duration the configurations run 
 other (interleaved per duration, so they share the machine's state):
 
 * ``snpid run``: ``snpid run sinusoid --mode inprocess --rerun off --out FILE``, as a user runs it
-  (no tick records, results samples in columns that spill to a temporary file every 2 MiB);
+  (no tick records, results samples in columns that spill to a temporary file every 256 KiB);
 * ``records kept``: ``simulate(keep_records=True, columns=memory_columns)``, what every in-process run
   held before issue 12 (every ``TickRecord``, ~2.7 KB a tick, and the results arrays in memory);
 * ``arrays in memory``: ``simulate(columns=memory_columns)``, no records but the loop's ~90 B a tick

@@ -80,7 +80,7 @@ def simulate(
     Memory does not grow with the run's length unless asked: tick records are kept only with
     ``keep_records`` (and handed to ``on_tick``, e.g. telemetry, which must not keep them all);
     the loop's results samples and the plant's applied delays are columns that spill to
-    anonymous temporary files every few MB (``columns``, default
+    anonymous temporary files every 256 KiB (``columns``, default
     ``snpid.protocol.samples.spilling_columns()``), with the same metrics to the bit.
     ``should_stop`` is asked before every tick: a run it stops is ``interrupted``, with the
     results of the ticks done.

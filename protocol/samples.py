@@ -32,8 +32,8 @@ from typing import Callable, Iterator, Protocol, Sequence
 
 import numpy as np
 
-SPILL_BYTES = 1 << 21  # a column's memory part spills at 2 MiB (~87,000 ticks of a 3-axis command)
-LEAF_ROWS = 1 << 16  # rows read and reduced at once by the chunked reductions (>= 128: numpy's block)
+SPILL_BYTES = 1 << 18  # a column's memory part spills at 256 KiB (~10,900 ticks of a 3-axis command, 9 minutes at 20 Hz)
+LEAF_ROWS = 1 << 14  # rows read and reduced at once by the chunked reductions (>= 128: numpy's block)
 _PW_BLOCK = 128  # numpy's PW_BLOCKSIZE: a range this long or shorter is one leaf of its pairwise sum
 
 

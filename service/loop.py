@@ -149,7 +149,7 @@ class ControlLoop:
         self.counters = {"ticks": 0, "stale_ticks": 0, "odom_received": 0, "odom_reordered": 0, "nonfinite_commands": 0}
         # results: tracking samples at odometry instants, per-tick commands. Flat columns of
         # doubles (~90 B a tick in all), not lists of tuples (~600 B); with a spilling column
-        # factory (the shells'), they move to a file every few MB: memory stays flat however
+        # factory (the shells'), they move to a file every 256 KiB: memory stays flat however
         # long the run, and the metrics are the same bits (snpid.protocol.samples).
         make = self.columns
         self.sample_t = make("d", 1)

@@ -111,7 +111,7 @@ class ControllerNode:
     def run(self) -> dict[str, Any]:
         """Run to the end (or a stop/failure) and return the results object. Never raises for run-time failures."""
         opts = self.options
-        # states only for a telemetry consumer; results samples spill to a temp file every few MB (a run of days stays flat)
+        # states only for a telemetry consumer; results samples spill to a temp file every 256 KiB (a run of days stays flat)
         loop, scenario = build_loop(opts, record_states=self.on_tick is not None, columns=spilling_columns())
         self._duration = scenario.duration
         status, reason = "ok", None
