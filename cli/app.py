@@ -234,7 +234,7 @@ def run_cmd(
 ) -> None:
     """Run one scenario and report RMS/MAD tracking errors, timing and counters.
 
-    In realtime and lockstep modes this starts a plant process and a controller process talking over Zenoh on loopback, forwards Ctrl-C to them, and always cleans them up. In every mode SIGINT or SIGTERM stops the run at the next tick and the results are still written (status interrupted). The plant and network options are the plant's own (`snpid plant --help`); durations take a unit (50ms, 0.2s), a bare number is milliseconds there. A run is at most 1e6 s (11.6 days) and 20 million ticks long; memory stays flat however long (the samples spill to a temporary file, about 90 B a tick).
+    In realtime and lockstep modes this starts a plant process and a controller process talking over Zenoh on loopback, forwards Ctrl-C to them, and always cleans them up. In every mode SIGINT or SIGTERM stops the run at the next tick and the results are still written (status interrupted). The plant and network options are the plant's own (`snpid plant --help`); durations take a unit (50ms, 0.2s), a bare number is milliseconds there. A run is at most 1e6 s (11.6 days) and 20 million ticks long; memory stays flat however long (the samples spill to a temporary file, about 100 B a tick).
 
     EXIT_CODES
     """
@@ -630,14 +630,15 @@ def sweep_cmd(
         tel = Telemetry(TelemetryOptions(mode="off", rrd=rrd, recording_name=f"sweep-{out.name}"))
         try:
             tel.start(None)
-        except OSError as exc:
-            unwritten.append(str(exc))
-        for p in figures:
-            tel.log_plot(p.stem, p)
-        recorded = tel.close()
-        unwritten += [f"the recording was not written: {e}" for e in recorded.errors]
-        if not recorded.errors:
-            sys.stderr.write(f"figures logged to {rrd} (snpid view {rrd})\n")
+        except OSError as exc:  # checked when parsed; something changed since
+            unwritten.append(f"the recording was not written: {exc}")
+        else:
+            for p in figures:
+                tel.log_plot(p.stem, p)
+            recorded = tel.close()
+            unwritten += [f"the recording was not written: {e}" for e in recorded.errors]
+            if not recorded.errors:
+                sys.stderr.write(f"figures logged to {rrd} (snpid view {rrd})\n")
     if json_out:
         sys.stdout.write(json.dumps(report, allow_nan=False) + "\n")
     for p in problems + unwritten:

@@ -13,6 +13,7 @@ import atexit
 import math
 import os
 import queue
+import stat
 import sys
 import threading
 import time
@@ -161,9 +162,9 @@ class Telemetry:
         if th is not None and th.is_alive():
             summary.errors.append("telemetry thread still busy after the close timeout: the recording may be incomplete")
             _let_the_process_exit()
-        elif summary.rrd is not None and not summary.errors and not _nonempty(summary.rrd):
-            summary.errors.append(f"the recording {summary.rrd} was not written")
         else:
+            if summary.rrd is not None and not summary.errors and not _written(summary.rrd):
+                summary.errors.append(f"the recording {summary.rrd} was not written")
             try:
                 atexit.unregister(self.close)
             except Exception:  # pragma: no cover
@@ -537,11 +538,13 @@ def _let_the_process_exit() -> None:
         pass
 
 
-def _nonempty(path: Path) -> bool:
+def _written(path: Path) -> bool:
+    """A regular file with something in it (a device such as /dev/null, or a FIFO, counts as written)."""
     try:
-        return os.stat(path).st_size > 0
+        st = os.stat(path)
     except OSError:
         return False
+    return not stat.S_ISREG(st.st_mode) or st.st_size > 0
 
 
 def _columns(rr: Any, np: Any, kind: str, payloads: list[Any]) -> Any:
