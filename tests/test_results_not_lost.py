@@ -14,6 +14,7 @@ import json
 import os
 import shutil
 import signal
+import stat
 import subprocess
 import time
 from contextlib import contextmanager
@@ -109,6 +110,20 @@ def test_an_immutable_folder_is_refused_for_every_output_before_anything_runs(tm
     ]
     failures = one_line_usage_errors(cases, env, tmp_path)
     assert not failures, "\n".join(failures)
+
+
+def test_out_to_dev_null_or_a_symlink_writes_through_never_replaces(procs, env: dict[str, str], tmp_path: Path) -> None:
+    procs.env = env
+    target, link = tmp_path / "kept" / "r.json", tmp_path / "r.json"
+    target.parent.mkdir()
+    target.write_text("old")
+    link.symlink_to(target)
+    before = os.stat("/dev/null")
+    runs = [procs.start(f"run{i}", snpid_cmd("run", "sinusoid", "--mode", "inprocess", "--duration", "1", "--rerun", "off", "--out", out)) for i, out in enumerate(("/dev/null", str(link)))]
+    assert [p.wait(120) for p in runs] == [0, 0], procs.stderr_of_all()
+    after = os.stat("/dev/null")
+    assert (after.st_ino, after.st_rdev, stat.S_ISCHR(after.st_mode)) == (before.st_ino, before.st_rdev, True)
+    assert link.is_symlink() and json.loads(target.read_text())["status"] == "ok"
 
 
 # ----------------------------------------------------------------------------- a write that fails after the run
