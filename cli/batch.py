@@ -262,12 +262,13 @@ def _plain(obj: Any) -> Any:
 
 def fast_delay_summary(delays: np.ndarray) -> dict[str, float | int | None]:
     """The plant's applied-delay summary (``DeliveryQueue.stats()["delay"]``) of an array, without a Python loop per value."""
-    return {"count": int(np.size(delays)), **distribution(np.asarray(delays, dtype=float))}
+    return {"count": int(np.size(delays)), **distribution(np.sort(np.asarray(delays, dtype=float).ravel()))}
 
 
 def delay_summaries(delays: np.ndarray, counts: np.ndarray) -> list[dict[str, float | int | None]]:
-    """:func:`fast_delay_summary` of ``delays[i, :counts[i]]`` (in any order: the summary sorts) for every row i."""
-    return [{"count": int(n), **d} for n, d in zip(counts.tolist(), _distributions_rows(np.asarray(delays, dtype=float), np.asarray(counts, dtype=np.int64)))]
+    """:func:`fast_delay_summary` of ``delays[i, :counts[i]]`` (in any order: sorted first, as the plant's) for every row i."""
+    ordered = np.sort(np.asarray(delays, dtype=float), axis=1)  # the NaN pads sort last: the first counts[i] stay the row's delays
+    return [{"count": int(n), **d} for n, d in zip(counts.tolist(), _distributions_rows(ordered, np.asarray(counts, dtype=np.int64)))]
 
 
 # ----------------------------------------------------------------------------- the zero-latency API

@@ -274,7 +274,9 @@ class DeliveryQueue(Generic[T]):
             "delivered": self.delivered,
             "reordered": self.reordered,
             "pending": len(self._heap),
-            "delay": {"count": len(self.delays), **distribution(self.delays)},  # count: version 1's name of n
+            # sorted: the summary of what was applied, whatever order it was delivered in (the batch
+            # engine computes the same delays per message and must report the same bits)
+            "delay": {"count": len(self.delays), **distribution(sorted(self.delays))},  # count: version 1's name of n
         }
 
 

@@ -301,10 +301,16 @@ def test_rate_limited_log_writes_the_first_n_then_one_in_every_and_counts_all(ke
 
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.floats(min_value=-1e6, max_value=1e6, allow_nan=False), max_size=200), st.randoms(use_true_random=False))
-def test_distribution_depends_on_the_values_not_their_order(values, rnd) -> None:
-    """The plant records delays in delivery order, the batch engine per message: the same bits either way."""
+def test_the_plants_delay_summary_depends_on_the_delays_not_their_delivery_order(values, rnd) -> None:
+    """The plant records delays in delivery order, the batch engine per message: the same bits
+    either way (the generic summary sums in the order given, so a spilled column matches memory)."""
+    from snpid.cli.batch import fast_delay_summary
+    from snpid.plant_sim.latency import DeliveryQueue
     from snpid.protocol.stats import distribution
 
     shuffled = list(values)
     rnd.shuffle(shuffled)
-    assert distribution(values) == distribution(shuffled) == distribution(np.array(shuffled))
+    queue = DeliveryQueue()
+    queue.delays.extend(shuffled)
+    assert queue.stats()["delay"] == fast_delay_summary(np.array(values)) == fast_delay_summary(np.array(shuffled))
+    assert distribution(sorted(values)) == {k: v for k, v in queue.stats()["delay"].items() if k != "count"}

@@ -393,8 +393,9 @@ def _metrics_rows(errors: np.ndarray, refs: np.ndarray, poses: np.ndarray, size:
 
 def _distributions_rows(values: np.ndarray, stop: np.ndarray, start: np.ndarray | None = None) -> list[dict[str, float | None]]:
     """``snpid.protocol.stats.distribution`` of ``values[i, start[i]:stop[i]]`` for every row i, rows of
-    equal slices at once: each row sorted, then the same reductions along a contiguous row (numpy's
-    pairwise sum along a row is the 1-D one), so every value has the scalar summary's bits."""
+    equal slices at once: the mean and spread along each contiguous row in the order given (numpy's
+    pairwise sum along a row is the 1-D one), the order statistics of the row sorted, so every
+    value has the scalar summary's bits."""
     start = np.zeros(stop.shape, dtype=np.int64) if start is None else start
     out: list[dict[str, float | None]] = [{} for _ in range(stop.size)]
     pairs = np.stack((start, stop), axis=1) if stop.size else np.zeros((0, 2), dtype=np.int64)
@@ -405,9 +406,10 @@ def _distributions_rows(values: np.ndarray, stop: np.ndarray, start: np.ndarray 
             for i in idx.tolist():
                 out[i] = dict(empty)
             continue
-        a = np.sort(values[idx, lo:hi], axis=1)
-        mean = a.mean(axis=1).tolist()
-        std = a.std(axis=1).tolist()
+        v = values[idx, lo:hi]  # a C-contiguous copy: row sums are the 1-D pairwise sums
+        mean = v.mean(axis=1).tolist()
+        std = v.std(axis=1).tolist()
+        a = np.sort(v, axis=1)
         p = np.percentile(a, [50, 90, 99], axis=1).tolist()
         mn, mx = a[:, 0].tolist(), a[:, -1].tolist()
         for g, i in enumerate(idx.tolist()):
