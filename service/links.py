@@ -147,6 +147,7 @@ class ZenohLink:
                 return
             if self.ready():
                 self._adopt(self._candidate())  # type: ignore[arg-type]
+                self._check_taker(deadline, should_stop)
                 self._until_known(max(deadline, time.monotonic() + 2.0), should_stop)
                 return
             time.sleep(0.01)
@@ -155,6 +156,10 @@ class ZenohLink:
             which = f"plant {id_text(self.expect_plant)}'s liveliness token {self.keys.alive_plant(self.expect_plant)}" if self.expect_plant is not None else f"liveliness token {self.keys.alive_plants}"
             raise StartupTimeout(f"no plant found ({self.describe()}): {which} not seen within {timeout:g} s")
         raise StartupTimeout(f"plant {id_text(candidate)} {self.describe()} is alive but sent no odometry within {timeout:g} s")
+
+    def _check_taker(self, deadline: float, should_stop: Callable[[], bool]) -> None:
+        """StartupTimeout if what this link sends has no taker at the plant (a link with a
+        publisher checks it; a querier's step finds out from the reply)."""
 
     def _until_known(self, deadline: float, should_stop: Callable[[], bool]) -> None:
         """Until the plant lists this session's token (``status.controllers``): it takes commands
@@ -293,16 +298,16 @@ class RealtimeZenohLink(ZenohLink):
         self._declared.append(self._publisher)
         return self
 
-    def connect(self, timeout: float, should_stop: Callable[[], bool]) -> None:
-        """As :meth:`ZenohLink.connect`, then: our commands have a taker (issue 18).
+    def _check_taker(self, deadline: float, should_stop: Callable[[], bool]) -> None:
+        """Our commands have a taker (issue 18).
 
         A plant declares its command subscriber before its liveliness token, so once the token
         is seen the subscriber is known, unless the plant's access control refused to declare it
         to this session (a certificate allowed to watch, not to command): then every command
-        would be dropped unseen and the run would look fine.
+        would be dropped unseen and the run would look fine. Checked before the plant is asked
+        whether it has seen our token: a session denied the command key is denied its token
+        too, and "nothing takes our commands" is the cause, the unseen token a symptom.
         """
-        deadline = time.monotonic() + timeout
-        super().connect(timeout, should_stop)
         if not should_stop() and not wait_for_subscriber(self._publisher, max(1.0, deadline - time.monotonic())):
             raise StartupTimeout(f"plant found, but nothing takes our commands: no subscriber of {self.keys.wheel_cmd} is declared to this session (does the plant's access control let this certificate only watch?)")
 

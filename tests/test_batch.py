@@ -341,7 +341,7 @@ def test_cells_sharing_networks_share_a_schedule_row(libm):
                 cells.append((c, PlantOptions(cmd_latency=cmd, odom_latency=odom)))
     run = run_batch_cells(cells, record=True)
     for i, (c, p) in enumerate(cells):
-        sim = simulate(c, p)
+        sim = simulate(c, p, keep_records=True)
         assert np.array_equal(run.commands[:, :, i], np.array([r.u for r in sim.records])), i
         assert run.results[i]["metrics"]["rms"] == sim.results["metrics"]["rms"], i
         assert run.results[i]["applied_delays"]["cmd"]["delay"] == sim.results["applied_delays"]["cmd"]["delay"], i

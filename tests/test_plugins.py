@@ -200,7 +200,7 @@ def test_state_has_the_minimal_set_and_the_plugins_numbers(laws: str) -> None:
 
 
 def test_an_in_process_run_fails_at_the_faulty_update_and_keeps_what_it_measured(laws: str) -> None:
-    sim = simulate(ControllerOptions(controller=f"{laws}:Law", params={"fail_at": 25, "how": "inf"}, mode="inprocess"))
+    sim = simulate(ControllerOptions(controller=f"{laws}:Law", params={"fail_at": 25, "how": "inf"}, mode="inprocess"), keep_records=True)
     res = sim.results
     assert res["status"] == "failed"
     assert res["reason"].startswith(f"controller {laws}:Law (axis x): update #25 (error ") and res["reason"].endswith(") returned -inf; a command must be finite")
