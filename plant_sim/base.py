@@ -3,8 +3,10 @@
 Pure: no clock, no I/O; ``advance(dt)`` moves the model forward by ``dt`` seconds.
 
 * **Setpoints** are wheel angular velocities in rad/s (FL, FR, BL, BR, the paper's
-  sign convention, see ``snpid.protocol.robot``), each clamped to ``+-geometry.wheel_limit``
-  on its own, as a motor controller saturates each joint. With ``quantize_rpm``
+  sign convention, see ``snpid.protocol.robot``) kept within ``+-geometry.wheel_limit``
+  with the direction of travel kept: when any exceeds it, all four are scaled by one factor
+  (``snpid.protocol.robot.limit_wheels``; the youBot's own driver clamps each joint alone,
+  docs/wire.md says why this plant does not). With ``quantize_rpm``
   a setpoint is first rounded to whole motor rpm, as the youBot driver sends
   them (one motor rpm is ``2 pi/60 * GEAR_RATIO`` = 0.00405 rad/s of wheel).
 * **Motor lag** (optional): each wheel follows its setpoint as a first-order lag
@@ -33,7 +35,7 @@ import math
 import random
 from collections.abc import Sequence
 
-from snpid.protocol.robot import YOUBOT_ENCODER_TICKS, YOUBOT_GEAR_RATIO, Geometry, MecanumKinematics, integrate_twist
+from snpid.protocol.robot import YOUBOT_ENCODER_TICKS, YOUBOT_GEAR_RATIO, Geometry, MecanumKinematics, integrate_twist, limit_wheels
 
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
@@ -109,20 +111,17 @@ class KinematicBase:
 
     # ------------------------------------------------------------------ commands
     def set_wheel_setpoints(self, wheels: Sequence[float]) -> bool:
-        """Set the four wheel speed setpoints (rad/s); return True if any was clamped."""
+        """Set the four wheel speed setpoints (rad/s); return True if they were scaled to the limit."""
         if len(wheels) != 4:
             raise ValueError(f"need 4 wheel speeds, got {len(wheels)}")
         limit = self.geometry.wheel_limit
-        clamped = False
-        out = []
+        wheels = [float(w) for w in wheels]
         for w in wheels:
-            w = float(w)
             if not math.isfinite(w):
                 raise ValueError(f"wheel speed must be finite, got {w!r}")
-            if w > limit:
-                w, clamped = limit, True
-            elif w < -limit:
-                w, clamped = -limit, True
+        scaled, clamped = limit_wheels(wheels, limit)
+        out = []
+        for w in scaled:
             if self.quantize_rpm:
                 rpm = round(w / RAD_S_PER_RPM)
                 if abs(rpm * RAD_S_PER_RPM) > limit:  # rounding must not exceed the limit

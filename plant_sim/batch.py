@@ -47,7 +47,7 @@ from typing import Sequence
 
 import numpy as np
 
-from snpid.protocol.arrays import SAMPLE_ROWS, integrate_twist, twist_from_wheels
+from snpid.protocol.arrays import SAMPLE_ROWS, integrate_twist, limit_wheels, twist_from_wheels
 from snpid.protocol.arrays import elementary as el
 from snpid.protocol.robot import Geometry, MecanumKinematics
 
@@ -594,15 +594,15 @@ def _odometry(st: np.ndarray, dx: np.ndarray, dy: np.ndarray, dth: np.ndarray, w
 
 
 def _clamp(w: np.ndarray, limit: float) -> np.ndarray:
-    """``KinematicBase.set_wheel_setpoints``'s clamp to +-limit (the commands are finite)."""
-    return w if limit == math.inf else np.clip(w, -limit, limit)
+    """``KinematicBase.set_wheel_setpoints``'s limit: (4, m) wheels scaled per cell (the commands are finite)."""
+    return limit_wheels(w, limit)
 
 
 class BatchPlant:
     """N ideal kinematic bases stepped through their schedules, one control period per :meth:`advance`.
 
-    ``KinematicBase`` with ``motor_lag=0`` and no quantisation: each wheel is clamped to the limit
-    when a command is applied and held until the next scheduled change; between scheduled instants
+    ``KinematicBase`` with ``motor_lag=0`` and no quantisation: the wheels are scaled to the limit
+    (``limit_wheels``) when a command is applied and held until the next scheduled change; between scheduled instants
     the odometry is integrated from the wheel-angle increments exactly as the scalar base does
     (``_move`` then ``_update_odometry``).
 

@@ -151,6 +151,19 @@ def take_cells(a: np.ndarray, index: np.ndarray) -> np.ndarray:
     return np.stack([flat.take(base + q * n) for q in range(k)])
 
 
+def limit_wheels(w: np.ndarray, limit: float) -> np.ndarray:
+    """``snpid.protocol.robot.limit_wheels`` for (4, N) wheel speeds: each cell's four scaled by one
+    factor when its fastest exceeds ``limit`` (the same products and clip, so the same bits)."""
+    if limit == math.inf:
+        return w
+    fastest = np.abs(w).max(axis=0)
+    over = fastest > limit
+    if not over.any():
+        return w
+    f = np.divide(limit, fastest, out=np.ones_like(fastest), where=over)
+    return np.where(over, np.clip(w * f, -limit, limit), w)
+
+
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
     """``snpid.protocol.robot.wrap_angle`` for arrays: to [-pi, pi), the same remainder as Python's ``%``.
 
@@ -166,4 +179,4 @@ def wrap_angle(angle: np.ndarray) -> np.ndarray:
 _TWO_PI = 2.0 * math.pi
 
 
-__all__ = ["LIBM", "SAMPLE_ROWS", "elementary", "integrate_twist", "take_cells", "twist_from_wheels", "use_libm", "wheels_from_world", "wrap_angle"]
+__all__ = ["LIBM", "SAMPLE_ROWS", "elementary", "integrate_twist", "limit_wheels", "take_cells", "twist_from_wheels", "use_libm", "wheels_from_world", "wrap_angle"]

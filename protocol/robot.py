@@ -30,6 +30,7 @@ Everything here is pure: plain floats, no I/O, no clock.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -193,6 +194,21 @@ def integrate_twist(x: float, y: float, theta: float, vx: float, vy: float, omeg
         y + (vx * (c0 - c1) + vy * (s1 - s0)) / omega,
         theta1,
     )
+
+
+def limit_wheels(wheels: Sequence[float], limit: float) -> tuple[tuple[float, float, float, float], bool]:
+    """Wheel speeds within ``+-limit`` with the direction of travel kept: when any exceeds the limit,
+    all four are scaled by the one factor ``limit / max|w|`` (the fastest lands on the limit; the
+    clip after the product only catches its last-bit rounding). Returns the speeds and whether they
+    were scaled. Clamping each wheel alone would turn the twist: [0.8, 0.4, 0] m/s drives at 18.4
+    degrees instead of 26.6 on a youBot (docs/wire.md, "Wheel limit").
+    """
+    w1, w2, w3, w4 = wheels
+    fastest = max(abs(w1), abs(w2), abs(w3), abs(w4))
+    if not fastest > limit:
+        return (w1, w2, w3, w4), False
+    f = limit / fastest
+    return (max(-limit, min(limit, w1 * f)), max(-limit, min(limit, w2 * f)), max(-limit, min(limit, w3 * f)), max(-limit, min(limit, w4 * f))), True
 
 
 def wrap_angle(angle):  # float -> float, ndarray -> ndarray

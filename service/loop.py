@@ -38,7 +38,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from snpid.protocol.messages import Odometry, WheelCommand
-from snpid.protocol.robot import MecanumKinematics, integrate_twist, wrap_angle
+from snpid.protocol.robot import MecanumKinematics, integrate_twist, limit_wheels, wrap_angle
 from snpid.protocol.samples import LEAF_ROWS, Column, memory_columns
 from snpid.protocol.stats import distribution
 from snpid.service.controllers.base import AxisController
@@ -268,7 +268,7 @@ class ControlLoop:
         for start, wheels in segments + [(horizon, active)]:
             end = min(start, horizon)
             if end > t:
-                vx, vy, om = self.kinematics.twist_from_wheels(*(max(-limit, min(limit, w)) for w in active))
+                vx, vy, om = self.kinematics.twist_from_wheels(*limit_wheels(active, limit)[0])  # the plant's limit, direction kept
                 x, y, th = integrate_twist(x, y, th, vx, vy, om, end - t)
                 t = end
             if start >= horizon:

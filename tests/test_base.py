@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from snpid.plant_sim.base import RAD_PER_TICK, RAD_S_PER_RPM, KinematicBase
 from snpid.protocol.robot import PRESETS, MecanumKinematics, integrate_twist
@@ -61,11 +63,12 @@ def test_splitting_advance_does_not_change_the_result() -> None:
     assert a.odometry_pose == pytest.approx(b.odometry_pose, abs=1e-9)
 
 
-def test_wheel_limit_clamps_each_wheel_and_reports_it() -> None:
+def test_wheel_limit_scales_all_four_wheels_and_reports_it() -> None:
     base = KinematicBase(G)
     lim = G.wheel_limit
     assert base.set_wheel_setpoints((2 * lim, -3 * lim, lim * 0.5, -lim)) is True
-    assert base.setpoints == (lim, -lim, lim * 0.5, -lim)
+    assert base.setpoints == pytest.approx((lim * 2 / 3, -lim, lim / 6, -lim / 3), rel=1e-15)
+    assert max(abs(w) for w in base.setpoints) <= lim
     assert base.set_wheel_setpoints((lim, -lim, 0.0, 0.0)) is False
     free = KinematicBase(UNLIMITED)
     assert free.set_wheel_setpoints((1e4, 0, 0, 0)) is False
@@ -175,3 +178,26 @@ def test_odometry_noise_is_white_seeded_and_has_the_given_sigma() -> None:
         assert abs(mean) < 5 * sigma / math.sqrt(n)
         assert abs(std - sigma) < 5 * sigma / math.sqrt(2 * n)
     assert a.odometry_pose == (0.0, 0.0, 0.0)  # noise is on the reading only
+
+
+@settings(max_examples=200, deadline=None)
+@given(vx=st.floats(-3.0, 3.0), vy=st.floats(-3.0, 3.0), om=st.floats(-6.0, 6.0))
+def test_the_wheel_limit_keeps_the_direction_of_travel(vx: float, vy: float, om: float) -> None:
+    """Scaled wheels drive the same twist direction, slower: the issue's [0.8, 0.4, 0] at 26.6 degrees, not 18.4."""
+    base = KinematicBase(G)
+    kin = base.kinematics
+    base.set_wheel_setpoints(kin.wheels_from_twist(vx, vy, om))
+    assert max(abs(w) for w in base.setpoints) <= G.wheel_limit
+    got = kin.twist_from_wheels(*base.setpoints)
+    norm = math.hypot(vx, vy, om)
+    if norm > 1e-6:
+        scale = math.hypot(*got) / norm
+        assert 0.0 < scale <= 1.0 + 1e-12
+        assert got == pytest.approx((vx * scale, vy * scale, om * scale), abs=1e-9)
+
+
+def test_the_issue_twist_drives_at_its_own_heading() -> None:
+    base = KinematicBase(G)
+    base.set_wheel_setpoints(base.kinematics.wheels_from_twist(0.8, 0.4, 0.0))
+    vx, vy, om = base.twist
+    assert math.degrees(math.atan2(vy, vx)) == pytest.approx(26.565, abs=1e-3) and om == pytest.approx(0.0, abs=1e-12)

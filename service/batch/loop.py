@@ -30,7 +30,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from snpid.protocol.arrays import SAMPLE_ROWS, integrate_twist, take_cells, twist_from_wheels, wheels_from_world, wrap_angle
+from snpid.protocol.arrays import SAMPLE_ROWS, integrate_twist, limit_wheels, take_cells, twist_from_wheels, wheels_from_world, wrap_angle
 from snpid.protocol.robot import MecanumKinematics
 from snpid.service.batch.controllers import BatchController
 from snpid.protocol.robot import AXES as AXIS_NAMES
@@ -273,7 +273,7 @@ class BatchLoop:
             end = np.minimum(start, horizon)
             go = (end > t) & ~done
             if go.any():
-                w = np.maximum(-lim, np.minimum(lim, act))
+                w = limit_wheels(act, lim)  # the plant's limit, direction kept
                 vx, vy, om = twist_from_wheels(kin, w)
                 x, y, th, _ = integrate_twist(x, y, th, vx, vy, om, np.where(go, end - t, 0.0))
                 t = np.where(go, end, t)
