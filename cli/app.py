@@ -102,6 +102,17 @@ def scenarios_cmd(json_out: bool = typer.Option(False, "--json", help="Print the
         print(f"{r['name']:14} {r['source']:22} {r['duration']:>5.0f} s  T={r['period']} s  {r['geometry']:10} limit {lim:5} {r['description']}")
 
 
+@app.command("schema")
+def schema_cmd(shipped: bool = typer.Option(False, "--shipped", help="Print the file shipped with the package (snpid/protocol/wire-schema.json) instead of generating it.")) -> None:
+    """Print the wire contract as a JSON Schema (draft 2020-12): every message and reply between controller and plant.
+
+    Generated from the message tables of snpid.protocol.messages; the same document is shipped as snpid/protocol/wire-schema.json for clients in other languages. Read "integer" as a msgpack integer and "number" as a finite msgpack float or integer; docs/wire.md has the contract in prose.
+    """
+    from snpid.protocol import schema
+
+    print(schema.shipped_schema_text() if shipped else schema.schema_text(), end="")
+
+
 @app.command("controllers")
 def controllers_cmd(
     name: Optional[str] = typer.Argument(None, metavar="[NAME]", help="Show only this controller: a built-in, an installed plug-in or package.module:Class (loads and checks it)."),

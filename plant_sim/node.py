@@ -130,6 +130,7 @@ class PlantNode:
                 self.counters["ignored_cmd"] += 1
             return
         try:
+            msg.check_encoding(str(sample.encoding))
             cmd = msg.decode_wheel_cmd(sample.payload.to_bytes())
         except msg.MessageError as err:
             with self._rx_lock:
@@ -235,10 +236,10 @@ class PlantNode:
             _drop(query)
 
     def _reply(self, query: Any, key: str, payload: bytes) -> None:
-        self._answer(query, lambda: query.reply(key, payload), f"a reply on {key}")
+        self._answer(query, lambda: query.reply(key, payload, encoding=self._encoding), f"a reply on {key}")
 
     def _reply_err(self, query: Any, text: str) -> None:
-        self._answer(query, lambda: query.reply_err(text.encode()), "an error reply")
+        self._answer(query, lambda: query.reply_err(text.encode(), encoding=self._error_encoding), "an error reply")
 
     def _selector_refused(self, kind: str, query: Any) -> bool:
         """Reset and step act only on their exact key, without selector parameters. True: refused."""
@@ -273,7 +274,7 @@ class PlantNode:
             now = self._now()
             self.plant.reset_odometry(now)
             log.info("odometry reset at t = %.6f", now)
-            self._reply(query, self.keys.reset, msg.encode_map({"type": "reset", "t": self.plant.t, "resets": self.plant.counters["resets"], "plant": id_text(self.plant_id)}))
+            self._reply(query, self.keys.reset, msg.encode(msg.ResetReply(plant=id_text(self.plant_id), t=self.plant.t, resets=self.plant.counters["resets"])))
         elif kind == _STEP:
             if self.options.mode != "lockstep":
                 self.step_rejected["not_lockstep"] += 1
@@ -281,6 +282,8 @@ class PlantNode:
                 return
             payload = query.payload
             try:
+                if payload is not None:
+                    msg.check_encoding(str(query.encoding))
                 request = msg.decode_step_request(b"" if payload is None else payload.to_bytes())
                 reply = self.plant.lockstep_step(request)
             except msg.MessageError as err:
@@ -338,10 +341,14 @@ class PlantNode:
 
     def serve(self, session: Any) -> None:
         """Declare everything, run the loop until stopped, undeclare."""
+        import zenoh
+
         keys = self.keys
         declared: list[Any] = []
+        self._encoding = zenoh.Encoding(msg.ENCODING)  # on every put and reply (docs/wire.md)
+        self._error_encoding = zenoh.Encoding(msg.ERROR_ENCODING)
         try:
-            self._publisher = session.declare_publisher(keys.odometry)
+            self._publisher = session.declare_publisher(keys.odometry, encoding=self._encoding)
             declared.append(self._publisher)
             declared.append(session.declare_subscriber(keys.wheel_cmd, self._on_cmd))
             declared.append(session.declare_queryable(keys.status, self._queue_query(_STATUS)))

@@ -25,7 +25,9 @@ Events and their order
   ``dup_delivered``), (3) the watchdog: if no command has been applied for
   ``watchdog`` seconds (counted from ``t0`` before the first), the setpoints go
   to zero at exactly ``last_applied + watchdog`` and ``FLAG_TIMEOUT`` is raised
-  until a command is applied again.
+  until a command is applied again. A stop by command is told apart: ``FLAG_STOPPED`` is
+  set while the owner's last applied command has all four wheels at zero (both bits: the
+  owner stopped the base, then fell silent).
 * Odometry is sampled at ``t0 + j * odom_period`` (computed, not accumulated;
   an instant within ``SAMPLE_SNAP`` = 1 ns after the plant time counts as now)
   and pushed into the outbound queue (``odom_latency``); ``pop_odometry(t)``
@@ -64,8 +66,9 @@ from typing import Any
 import numpy as np
 
 from snpid.protocol.keys import id_text
-from snpid.protocol.messages import ERROR_CODES, FLAG_CONTESTED, FLAG_LIMITED, FLAG_RESET, FLAG_TIMEOUT, MAX_REPLY_ODOMETRY, Odometry, StepReply, StepRequest, WheelCommand, max_step_span
+from snpid.protocol.messages import ERROR_CODES, FLAG_CONTESTED, FLAG_LIMITED, FLAG_RESET, FLAG_STOPPED, FLAG_TIMEOUT, FLAGS, MAX_REPLY_ODOMETRY, Odometry, StepReply, StepRequest, WheelCommand, max_step_span
 from snpid.protocol.robot import Geometry, MecanumKinematics
+from snpid.protocol.schema import PLANT_COUNTERS
 
 from .base import KinematicBase
 from .latency import DeliveryQueue, LatencyModel
@@ -75,7 +78,7 @@ from .latency import DeliveryQueue, LatencyModel
 # sample in that step. ``sampled`` is the plant time at which it was taken.
 SAMPLE_SNAP = 1e-9  # s
 
-FLAG_NAMES = {FLAG_TIMEOUT: "timeout", FLAG_LIMITED: "limited", FLAG_RESET: "reset", FLAG_CONTESTED: "contested"}
+FLAG_NAMES = FLAGS
 # Commands in flight through the inbound delivery queue at most: a flood of valid commands at
 # any rate (with a delay, each waits in the queue) cannot grow the plant without bound.
 MAX_PENDING_COMMANDS = 4096
@@ -202,26 +205,9 @@ class YoubotPlant:
         self._timed_out = False
         self._last_timeout: float | None = None
         self._limited = False
+        self._stopped = False  # the owner's last applied command was all zeros
         self._reset_pending = False
-        self.counters: dict[str, int] = {
-            "received": 0,
-            "accepted": 0,
-            "applied": 0,
-            "duplicate": 0,
-            "stale": 0,
-            "late": 0,
-            "dup_delivered": 0,
-            "limited": 0,
-            "timeouts": 0,
-            "resets": 0,
-            "odom_sampled": 0,
-            "controller_sessions": 0,
-            "owner_changes": 0,
-            "owner_released": 0,
-            "not_owner": 0,
-            "no_token": 0,
-            "queue_full": 0,
-        }
+        self.counters: dict[str, int] = dict.fromkeys(PLANT_COUNTERS, 0)  # what each counts: PLANT_COUNTERS
         self.rejected: dict[str, int] = {code: 0 for code in ERROR_CODES}
 
     # ------------------------------------------------------------------ inputs
@@ -294,6 +280,7 @@ class YoubotPlant:
         self._last_step_seq = -1
         self._last_cmd = None
         self._last_applied_at = None
+        self._stopped = False  # the flag speaks of the owner's own last command
         self.counters["owner_changes"] += 1
 
     def owner_text(self) -> str:
@@ -350,10 +337,14 @@ class YoubotPlant:
             if last is not None and cmd.seq <= last.seq:
                 self.counters["late" if cmd.seq < last.seq else "dup_delivered"] += 1
                 continue
-            clamped = self.base.set_wheel_setpoints(self._wheels_of(cmd))
+            wheels = self._wheels_of(cmd)
+            clamped = self.base.set_wheel_setpoints(wheels)
             self._limited = clamped
             if clamped:
                 self.counters["limited"] += 1
+            self._stopped = wheels[0] == 0.0 and wheels[1] == 0.0 and wheels[2] == 0.0 and wheels[3] == 0.0
+            if self._stopped:
+                self.counters["stops"] += 1
             self._last_cmd = cmd
             self._last_applied_at = self.t
             self._timed_out = False
@@ -415,6 +406,8 @@ class YoubotPlant:
             f |= FLAG_RESET
         if self._contested:
             f |= FLAG_CONTESTED
+        if self._stopped:
+            f |= FLAG_STOPPED
         return f
 
     @property

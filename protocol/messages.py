@@ -9,9 +9,20 @@ Schema can be generated from it: :data:`MESSAGES`, the kinds' attributes).
 
 Decoding is strict: anything that is not exactly a valid message of the expected
 type raises a subclass of :class:`MessageError` whose ``code`` the receiver
-counts (``counters[err.code] += 1``) and logs. Non-finite numbers never get past
-a decoder, so they cannot reach a wheel. Keys that are not in the table are
-ignored (a map holds at most 64).
+counts (``counters[err.code] += 1``) and logs, with a reason that is never empty.
+Non-finite numbers never get past a decoder, so they cannot reach a wheel. A map
+holds exactly the fields of its table: an unknown field is rejected (``field``),
+as the JSON Schema says (``additionalProperties: false``): a field a receiver
+does not know is one it would silently ignore, so a new field is a new ``v``.
+Integers are msgpack integers (``2.0`` is not one); numbers are finite floats or
+integers. msgpack extension types are ``malformed`` (no field takes one).
+
+The JSON Schema of every message and reply (``snpid schema``, shipped as
+``snpid/protocol/wire-schema.json``) is generated from these tables by
+:mod:`snpid.protocol.schema`; docs/wire.md is the contract in prose.
+
+Payloads are tagged with the Zenoh encoding :data:`ENCODING` (``application/msgpack``);
+:func:`check_encoding` is the receivers' rule for the tag.
 
 Identity (``SCHEMA_VERSION`` 2)
 -------------------------------
@@ -32,6 +43,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import threading
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -51,6 +63,15 @@ FLAG_TIMEOUT = 1  # the command watchdog has stopped the wheels
 FLAG_LIMITED = 2  # the last applied command was clamped to the wheel limit
 FLAG_RESET = 4  # odometry was reset since the previous message
 FLAG_CONTESTED = 8  # a command or step from a session other than ``owner`` was refused since the previous message
+FLAG_STOPPED = 16  # the owner's last applied command was all zeros: the wheels were stopped by command, not by the watchdog
+FLAGS = {FLAG_TIMEOUT: "timeout", FLAG_LIMITED: "limited", FLAG_RESET: "reset", FLAG_CONTESTED: "contested", FLAG_STOPPED: "stopped"}
+
+# The Zenoh encoding of every msgpack payload either side sends (puts and replies). Error replies
+# are text, tagged ERROR_ENCODING. An untagged payload (Zenoh's default, zenoh/bytes) is judged by
+# its bytes; any other tag is rejected as malformed (check_encoding).
+ENCODING = "application/msgpack"
+ERROR_ENCODING = "text/plain;charset=utf-8"
+UNTAGGED = "zenoh/bytes"
 
 
 class MessageError(ValueError):
@@ -60,7 +81,7 @@ class MessageError(ValueError):
 
 
 class MalformedMessage(MessageError):
-    """Not msgpack, truncated, trailing bytes, or not a map."""
+    """Not msgpack, truncated, trailing bytes, not a map, an extension type, or tagged with another encoding."""
 
     code = "malformed"
 
@@ -84,7 +105,7 @@ class WrongMessageType(MessageError):
 
 
 class FieldError(MessageError):
-    """A field missing, of the wrong type, or of the wrong length."""
+    """A field missing, unknown, of the wrong type, or of the wrong length."""
 
     code = "field"
 
@@ -103,12 +124,30 @@ class OutOfRange(MessageError):
 
 ERROR_CODES: tuple[str, ...] = ("malformed", "oversized", "version", "wrong_type", "field", "non_finite", "out_of_range")
 
+# The codes of an error reply (``query.reply_err("<code>: <reason>")``, UTF-8 text): a query the
+# plant does not act on. A step payload the decoder rejects is answered with its ERROR_CODES code.
+REPLY_ERRORS: dict[str, str] = {
+    **{code: f"the step (or, for malformed, a status or reset query with a payload) was rejected by the decoder: {code}" for code in ERROR_CODES},
+    "no_token": "the stepping session holds no liveliness token snpid/<robot>/alive/controller/<id>",
+    "not_owner": "another controller session is in charge; the reason names it: 'another controller <16 hex> is in charge'",
+    "seq_order": "the step's seq is not above the session's previous step's",
+    "time_mismatch": "the step's t is not the plant's time (the previous step's until)",
+    "too_long": "until - t is longer than one reply can carry at this odometry rate",
+    "reply_overflow": "more odometry is due in this step than one reply holds; nothing was done",
+    "not_lockstep": "a step sent to a plant in real time",
+    "selector": "a reset or step query with selector parameters; nothing was done",
+    "invalid": "a step the model cannot take (a value it refuses)",
+}
+
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
 
 
 # ----------------------------------------------------------------------------- the messages
-@dataclass(frozen=True, slots=True)
+# Plain slots dataclasses, not frozen: a frozen one costs 6x as much to build (every field through
+# object.__setattr__), more than unpacking its bytes (benchmarks/bench_decode.py). No code changes
+# a message after it is built (a new one is made with dataclasses.replace); treat them as values.
+@dataclass(slots=True)
 class WheelCommand:
     """A base velocity command (youBot ``setJointData`` / ``setBaseVelocity``).
 
@@ -126,7 +165,7 @@ class WheelCommand:
             raise FieldError("wheel_cmd needs wheels or twist")
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Odometry:
     """The base's odometry sample, published by the plant."""
 
@@ -144,7 +183,7 @@ class Odometry:
     owner: int | None = None
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class StepRequest:
     """Lockstep: the controller's tick at simulated time ``t`` with its command."""
 
@@ -155,7 +194,7 @@ class StepRequest:
     session: int = 0
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class StepReply:
     """Lockstep: simulated time advanced to ``t``; odometry delivered by then."""
 
@@ -166,65 +205,112 @@ class StepReply:
     owner: int | None = None
 
 
-# ----------------------------------------------------------------------------- kinds of field
-class Integer:
-    """An integer in ``[lo, hi)`` (never a bool)."""
+@dataclass(slots=True)
+class ResetReply:
+    """The reply to a reset query: the odometry was zeroed at plant time ``t``."""
 
-    json_type = "integer"
+    plant: str
+    t: float
+    resets: int
+
+
+# ----------------------------------------------------------------------------- kinds of field
+# Each kind of field has three faces, all read from the same object: ``decode`` (the readable
+# reference rule: returns the value or raises the MessageError a receiver counts), ``schema``
+# (its JSON Schema, for ``snpid schema``) and ``emit`` (the same rule as straight-line Python
+# for the fast decoder that MessageSpec writes from the table; tests/test_protocol.py proves by
+# hypothesis that the fast decoder accepts and rejects exactly what ``decode`` does).
+# Types are tested with ``type(x) is``: msgpack hands back exact ints, floats, lists and dicts,
+# and a bool is not an integer here.
+class Integer:
+    """A msgpack integer in ``[lo, hi)`` (never a float, even 2.0; never a bool)."""
 
     def __init__(self, lo: int, hi: int) -> None:
         self.lo, self.hi = lo, hi
 
     def decode(self, value: Any, name: str) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise FieldError(f"field {name!r} must be an integer, got {type(value).__name__}")
+        if type(value) is not int:
+            raise FieldError(f"field {name!r} must be an integer, got {type(value).__name__} {value!r:.40}")
         if value < self.lo or value >= self.hi:
             raise OutOfRange(f"field {name!r} = {value} outside [{self.lo}, {_power(self.hi)})")
         return value
+
+    def schema(self, ref: Callable[["MessageSpec"], dict]) -> dict[str, Any]:
+        return {"type": "integer", "minimum": self.lo, "maximum": self.hi - 1}
+
+    def emit(self, x: str, env: dict[str, Any], out: list[str], pad: str) -> None:
+        out.append(f"{pad}if type({x}) is not int or not ({self.lo} <= {x} < {self.hi}): return None")
 
     encode = None  # as it is
 
 
 class Number:
-    """A finite float (an integer is taken as its float)."""
-
-    json_type = "number"
+    """A finite number: a msgpack float, or an integer taken as its float."""
 
     def decode(self, value: Any, name: str) -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise FieldError(f"field {name!r} must be a number, got {type(value).__name__}")
-        value = float(value)
-        if not math.isfinite(value):
-            raise NonFiniteValue(f"field {name!r} is {value}")
-        return value
+        if type(value) is float:
+            if not math.isfinite(value):
+                raise NonFiniteValue(f"field {name!r} is {value}")
+            return value
+        if type(value) is int:
+            return float(value)  # at most 2^64 in msgpack: always finite
+        raise FieldError(f"field {name!r} must be a number, got {type(value).__name__} {value!r:.40}")
+
+    def schema(self, ref: Callable[["MessageSpec"], dict]) -> dict[str, Any]:
+        return {"type": "number"}
+
+    def emit(self, x: str, env: dict[str, Any], out: list[str], pad: str) -> None:
+        # x - x is 0.0 for a finite float and NaN for NaN and +-inf
+        out += [f"{pad}if type({x}) is float:", f"{pad}    if {x} - {x} != 0.0: return None", f"{pad}elif type({x}) is int: {x} = float({x})", f"{pad}else: return None"]
 
     encode = None
 
 
 class Vector:
-    """Exactly ``n`` finite floats."""
-
-    json_type = "array"
+    """Exactly ``n`` finite numbers (an array)."""
 
     def __init__(self, n: int) -> None:
         self.n = n
 
     def decode(self, value: Any, name: str) -> tuple[float, ...]:
-        if not isinstance(value, (list, tuple)):
+        if type(value) is not list and type(value) is not tuple:
             raise FieldError(f"field {name!r} must be an array, got {type(value).__name__}")
         if len(value) != self.n:
             raise FieldError(f"field {name!r} must have {self.n} elements, got {len(value)}")
-        out = []
-        for i, item in enumerate(value):
-            if isinstance(item, bool) or not isinstance(item, (int, float)):
-                raise FieldError(f"field {name}[{i}] must be a number, got {type(item).__name__}")
-            item = float(item)
-            if not math.isfinite(item):
-                raise NonFiniteValue(f"field {name}[{i}] is {item}")
-            out.append(item)
-        return tuple(out)
+        return tuple(TIME.decode(item, f"{name}[{i}]") for i, item in enumerate(value))
+
+    def schema(self, ref: Callable[["MessageSpec"], dict]) -> dict[str, Any]:
+        return {"type": "array", "items": {"type": "number"}, "minItems": self.n, "maxItems": self.n}
+
+    def emit(self, x: str, env: dict[str, Any], out: list[str], pad: str) -> None:
+        items = [f"{x}_{i}" for i in range(self.n)]
+        env["_vector"] = _vector
+        out += [
+            f"{pad}if type({x}) is not list or len({x}) != {self.n}: return None",
+            f"{pad}{', '.join(items)}, = {x}",
+            f"{pad}if {' and '.join(f'type({a}) is float' for a in items)} and {' + '.join(f'({a} - {a})' for a in items)} == 0.0:",
+            f"{pad}    {x} = ({', '.join(items)},)",
+            f"{pad}else:",
+            f"{pad}    {x} = _vector({x})",  # integers among the numbers (rare): the general rule
+            f"{pad}    if {x} is None: return None",
+        ]
 
     encode = None  # msgpack packs a tuple as an array
+
+
+def _vector(value: list) -> tuple[float, ...] | None:
+    """A list of finite numbers as floats, or None."""
+    out = []
+    for item in value:
+        if type(item) is float:
+            if item - item != 0.0:
+                return None
+        elif type(item) is int:
+            item = float(item)
+        else:
+            return None
+        out.append(item)
+    return tuple(out)
 
 
 class Nullable:
@@ -232,12 +318,21 @@ class Nullable:
 
     def __init__(self, kind: Any) -> None:
         self.kind = kind
-        self.json_type = kind.json_type
         if kind.encode is None:
             self.encode = None
 
     def decode(self, value: Any, name: str) -> Any:
         return None if value is None else self.kind.decode(value, name)
+
+    def schema(self, ref: Callable[["MessageSpec"], dict]) -> dict[str, Any]:
+        inner = self.kind.schema(ref)
+        if set(inner) == {"$ref"}:
+            return {"anyOf": [inner, {"type": "null"}]}
+        return {**inner, "type": [inner["type"], "null"]}
+
+    def emit(self, x: str, env: dict[str, Any], out: list[str], pad: str) -> None:
+        out.append(f"{pad}if {x} is not None:")
+        self.kind.emit(x, env, out, pad + "    ")
 
     def encode(self, value: Any) -> Any:  # type: ignore[no-redef]
         return None if value is None else self.kind.encode(value)
@@ -246,15 +341,20 @@ class Nullable:
 class Nested:
     """Another message's map (with its own ``v`` and ``type``)."""
 
-    json_type = "object"
-
     def __init__(self, spec: "MessageSpec") -> None:
         self.spec = spec
 
     def decode(self, value: Any, name: str) -> Any:
-        if not isinstance(value, dict):
+        if type(value) is not dict:
             raise FieldError(f"field {name!r} must be a {self.spec.type} map, got {type(value).__name__}")
-        return self.spec.from_map(value)
+        return self.spec.reference(value)
+
+    def schema(self, ref: Callable[["MessageSpec"], dict]) -> dict[str, Any]:
+        return ref(self.spec)
+
+    def emit(self, x: str, env: dict[str, Any], out: list[str], pad: str) -> None:
+        env[f"_fast_{self.spec.type}"] = self.spec.fast
+        out += [f"{pad}if type({x}) is not dict: return None", f"{pad}{x} = _fast_{self.spec.type}({x})", f"{pad}if {x} is None: return None"]
 
     def encode(self, value: Any) -> Any:
         return self.spec.to_map(value)
@@ -263,19 +363,56 @@ class Nested:
 class ArrayOf:
     """An array of another message's maps (at most ``MAX_ARRAY_LEN``, msgpack's limit)."""
 
-    json_type = "array"
-
     def __init__(self, spec: "MessageSpec") -> None:
         self.spec = spec
 
     def decode(self, value: Any, name: str) -> tuple[Any, ...]:
-        if not isinstance(value, list):
+        if type(value) is not list:
             raise FieldError(f"field {name!r} must be an array, got {type(value).__name__}")
+        if len(value) > MAX_ARRAY_LEN:
+            raise OversizedMessage(f"field {name!r} holds {len(value)} maps, more than {MAX_ARRAY_LEN}")
         nested = Nested(self.spec)
         return tuple(nested.decode(item, f"{name}[{i}]") for i, item in enumerate(value))
 
+    def schema(self, ref: Callable[["MessageSpec"], dict]) -> dict[str, Any]:
+        return {"type": "array", "items": ref(self.spec), "maxItems": MAX_ARRAY_LEN}
+
+    def emit(self, x: str, env: dict[str, Any], out: list[str], pad: str) -> None:
+        env[f"_fast_{self.spec.type}"] = self.spec.fast
+        out += [
+            f"{pad}if type({x}) is not list or len({x}) > {MAX_ARRAY_LEN}: return None",
+            f"{pad}{x}_out = []",
+            f"{pad}for {x}_item in {x}:",
+            f"{pad}    if type({x}_item) is not dict: return None",
+            f"{pad}    {x}_item = _fast_{self.spec.type}({x}_item)",
+            f"{pad}    if {x}_item is None: return None",
+            f"{pad}    {x}_out.append({x}_item)",
+            f"{pad}{x} = tuple({x}_out)",
+        ]
+
     def encode(self, value: Any) -> Any:
         return [self.spec.to_map(item) for item in value]
+
+
+class HexId:
+    """An id as 16 lower-case hex digits (a string: the form of the status and reset replies)."""
+
+    def decode(self, value: Any, name: str) -> str:
+        if type(value) is not str or _HEX16(value) is None:
+            raise FieldError(f"field {name!r} must be 16 lower-case hex digits, got {value!r:.40}")
+        return value
+
+    def schema(self, ref: Callable[["MessageSpec"], dict]) -> dict[str, Any]:
+        return {"type": "string", "pattern": "^[0-9a-f]{16}$"}
+
+    def emit(self, x: str, env: dict[str, Any], out: list[str], pad: str) -> None:
+        env["_HEX16"] = _HEX16
+        out.append(f"{pad}if type({x}) is not str or _HEX16({x}) is None: return None")
+
+    encode = None
+
+
+_HEX16 = re.compile(r"[0-9a-f]{16}").fullmatch
 
 
 def _power(n: int) -> str:
@@ -285,6 +422,7 @@ def _power(n: int) -> str:
 SEQ = Integer(0, SEQ_LIMIT)
 ID = Integer(0, ID_LIMIT)
 TIME = Number()
+HEX_ID = HexId()
 
 
 @dataclass(frozen=True, slots=True)
@@ -297,16 +435,27 @@ class Field:
 
 
 class MessageSpec:
-    """A message type: its tag, its class, its fields (the table) and a check across fields."""
+    """A message type: its tag, its class, its fields (the table), a check across fields and what it is.
 
-    def __init__(self, type: str, cls: type, fields: tuple[Field, ...], check: Callable[[Any], None] | None = None) -> None:
+    Two decoders are built from the table: :meth:`reference` (each field's kind in turn, the
+    rule as it reads) and :meth:`fast` (the same rule written out as one function, what
+    :meth:`from_map` runs; on any doubt it returns None and :meth:`reference` says why).
+    """
+
+    def __init__(self, type: str, cls: type, fields: tuple[Field, ...], check: Callable[[Any], None] | None = None, doc: str = "", rules: tuple[str, ...] = ()) -> None:
         self.type, self.cls, self.fields, self.check = type, cls, fields, check
+        self.doc = doc
+        self.rules = rules  # what the check enforces across fields, in words (the schema's description)
+        self.names = frozenset(f.name for f in fields)
         self.to_map = _map_builder(self)
         # decoded values go straight to their place in the class's (positional) signature
         order = [f.name for f in dataclasses.fields(cls)]
         self._decoders = tuple((order.index(f.name), f.name, f.kind.decode) for f in fields)
+        self.fast = _fast_builder(self, order)
 
-    def from_map(self, obj: dict[str, Any]) -> Any:
+    def reference(self, obj: dict[str, Any]) -> Any:
+        """The readable strict decoder of an unpacked map: header, each field in table order,
+        then no field beyond the table, then the checks across fields."""
         _check_header(obj, self.type)
         values: list[Any] = [None] * len(self._decoders)
         for i, name, dec in self._decoders:
@@ -315,10 +464,18 @@ class MessageSpec:
             except KeyError:
                 raise FieldError(f"missing field {name!r}") from None
             values[i] = dec(value, name)
+        if len(obj) != len(self._decoders) + 2:
+            extra = [k for k in obj if k not in self.names and k not in ("v", "type")]
+            raise FieldError(f"unknown field {extra[0]!r:.60} in a {self.type} message (its fields are exactly those of the schema; a new field is a new version)")
         message = self.cls(*values)  # WheelCommand's own check: wheels or twist (a FieldError)
         if self.check is not None:
             self.check(message)
         return message
+
+    def from_map(self, obj: dict[str, Any]) -> Any:
+        """Decode an unpacked map or raise the :class:`MessageError` :meth:`reference` raises."""
+        message = self.fast(obj)
+        return self.reference(obj) if message is None else message
 
 
 def _map_builder(spec: MessageSpec) -> Callable[[Any], dict[str, Any]]:
@@ -337,6 +494,32 @@ def _map_builder(spec: MessageSpec) -> Callable[[Any], dict[str, Any]]:
     return env["to_map"]
 
 
+def _fast_builder(spec: MessageSpec, order: list[str]) -> Callable[[dict[str, Any]], Any]:
+    """``map -> message or None`` for ``spec``: the kinds' rules as straight-line code (the table's
+    fields as local variables, no loop, no call per field), what :meth:`MessageSpec.reference`
+    accepts and nothing else; None means "not valid: ask the reference why"."""
+    env: dict[str, Any] = {"C": spec.cls, "CHECK": spec.check}
+    var = {f.name: f"x{i}" for i, f in enumerate(spec.fields)}
+    lines = [
+        "def fast(obj):",
+        f"    if len(obj) != {len(spec.fields) + 2}: return None",
+        "    try:",
+        f"        v = obj['v']; ty = obj['type']; {'; '.join(f'{var[f.name]} = obj[{f.name!r}]' for f in spec.fields)}",
+        "    except KeyError: return None",
+        f"    if type(v) is not int or v != {SCHEMA_VERSION} or ty != {spec.type!r}: return None",
+    ]
+    for f in spec.fields:
+        f.kind.emit(var[f.name], env, lines, "    ")
+    lines.append(f"    m = C({', '.join(var[name] for name in order)})")
+    if spec.check is not None:
+        lines.append("    CHECK(m)")
+    lines.append("    return m")
+    exec("\n".join(lines) + "\n", env)  # noqa: S102 - the source is built from the tables above, nothing else
+    fast = env["fast"]
+    fast.source = "\n".join(lines)  # for a reader (and a debugger)
+    return fast
+
+
 def _step_rules(step: StepRequest) -> None:
     if step.until < step.t:
         raise OutOfRange(f"step 'until' = {step.until} is before 't' = {step.t}")
@@ -344,36 +527,39 @@ def _step_rules(step: StepRequest) -> None:
         raise FieldError(f"step session {step.session:016x} carries a command of session {step.command.session:016x}")
 
 
-# The tables. Times are seconds: the sender's time.monotonic() in real time, simulated time in lockstep.
+# The tables. Times are seconds on the clock of the process that wrote them (see CLOCKS).
 WHEEL_CMD = MessageSpec(
     "wheel_cmd",
     WheelCommand,
     (
-        Field("seq", SEQ, "the command's number; increases within a session"),
+        Field("seq", SEQ, "the command's number; increases within a session (a session that takes charge may start anywhere, snpid starts at 0)"),
         Field("session", ID, "the sending controller session (its token: snpid/<robot>/alive/controller/<16 hex>)"),
-        Field("sent", TIME, "when the controller sent it"),
-        Field("wheels", Nullable(Vector(4)), "wheel speeds FL, FR, BL, BR, rad/s; nil: use twist"),
+        Field("sent", TIME, "when the controller sent it: the controller's monotonic clock, s (echoed back as odometry.cmd_sent)"),
+        Field("wheels", Nullable(Vector(4)), "wheel speeds FL, FR, BL, BR, rad/s, positive when the wheel alone would roll the robot forward; nil: use twist"),
         Field("twist", Nullable(Vector(3)), "vx, vy (m/s), omega (rad/s), base frame, mapped by the plant's kinematics; used when wheels is nil"),
     ),
+    doc="A base velocity command, controller -> plant on snpid/<robot>/base/wheel_cmd (the driver's setJointData / setBaseVelocity).",
+    rules=("at least one of wheels and twist is not nil (wheels wins when both are given)",),
 )  # at least one of wheels and twist: WheelCommand checks it
 
 ODOMETRY = MessageSpec(
     "odometry",
     Odometry,
     (
-        Field("seq", SEQ, "the sample's number (lost samples included, so a gap shows loss)"),
+        Field("seq", SEQ, "the sample's number, from 0 at the plant's start (lost samples included, so a gap shows loss)"),
         Field("plant", ID, "the plant process that took it (its token: snpid/<robot>/alive/plant/<16 hex>)"),
         Field("owner", Nullable(ID), "the controller session in charge when it was taken; nil: none"),
-        Field("sent", TIME, "when the plant published (real time) or delivered (lockstep) it"),
-        Field("sampled", TIME, "when the pose was taken (plant clock)"),
-        Field("pose", Vector(3), "x, y (m), theta (rad), from the wheel odometry"),
-        Field("wheel_angles", Vector(4), "rad, FL, FR, BL, BR"),
-        Field("wheel_velocities", Vector(4), "rad/s"),
-        Field("cmd_seq", Integer(-1, SEQ_LIMIT), "the owner's last applied command (-1: none since it took charge)"),
-        Field("cmd_sent", Nullable(TIME), "that command's sent, echoed"),
-        Field("cmd_applied", Nullable(TIME), "plant clock when it was applied"),
-        Field("flags", Integer(0, SEQ_LIMIT), "FLAG_* bits: 1 timeout, 2 limited, 4 reset, 8 contested"),
+        Field("sent", TIME, "plant clock, s: when the plant published it (real time) or delivered it (lockstep: simulated time)"),
+        Field("sampled", TIME, "plant clock, s: when the pose was taken"),
+        Field("pose", Vector(3), "x, y (m), theta (rad) in the odometry frame, integrated from the wheel angles; theta is continuous (not wrapped: it counts whole turns, 4.04 after a long turn is 4.04), compare angles with a wrapped difference"),
+        Field("wheel_angles", Vector(4), "rad, FL, FR, BL, BR, as the encoders read them: 0 at the plant's start (a reset of the odometry does not zero them), continuous"),
+        Field("wheel_velocities", Vector(4), "rad/s, FL, FR, BL, BR: the wheels' actual speeds when sampled"),
+        Field("cmd_seq", Integer(-1, SEQ_LIMIT), "seq of the owner's last applied command (-1: none since it took charge)"),
+        Field("cmd_sent", Nullable(TIME), "that command's sent, echoed (the controller's clock); nil when cmd_seq is -1"),
+        Field("cmd_applied", Nullable(TIME), "plant clock, s: when that command was applied; nil when cmd_seq is -1"),
+        Field("flags", Integer(0, SEQ_LIMIT), "FLAG_* bits: 1 timeout (the watchdog stopped the wheels), 2 limited (the last applied command was scaled to the wheel limit), 4 reset (odometry reset since the previous message), 8 contested (a command or step of another session was refused since the previous message), 16 stopped (the owner's last applied command was all zeros: a stop by command)"),
     ),
+    doc="The base's odometry sample, plant -> controller on snpid/<robot>/base/odometry (real time) or inside a step_reply (lockstep).",
 )
 
 STEP = MessageSpec(
@@ -382,11 +568,13 @@ STEP = MessageSpec(
     (
         Field("seq", SEQ, "the step's number; increases within a session (0 first)"),
         Field("session", ID, "the stepping controller session"),
-        Field("t", TIME, "simulated time of the controller tick; must equal the plant's time"),
+        Field("t", TIME, "simulated time of the controller tick, s; must equal the plant's time (the previous step's until)"),
         Field("until", TIME, "simulated time to advance to (>= t), normally t + period"),
         Field("command", Nullable(Nested(WHEEL_CMD)), "the tick's command (of the same session), or nil"),
     ),
     _step_rules,
+    doc="Lockstep: the controller's tick at simulated time t with its command, the payload of a query on snpid/<robot>/sim/step.",
+    rules=("until >= t (else out_of_range)", "command.session equals session (else field)"),
 )
 
 STEP_REPLY = MessageSpec(
@@ -396,14 +584,25 @@ STEP_REPLY = MessageSpec(
         Field("seq", SEQ, "the step answered"),
         Field("plant", ID, "the plant that answered"),
         Field("owner", Nullable(ID), "the session in charge after the step"),
-        Field("t", TIME, "the plant's new simulated time"),
-        Field("odometry", ArrayOf(ODOMETRY), "odometry delivered to the controller by t, in delivery order"),
+        Field("t", TIME, "the plant's new simulated time, s (the step's until)"),
+        Field("odometry", ArrayOf(ODOMETRY), "odometry delivered to the controller by t, in delivery order (sent: its delivery time)"),
     ),
+    doc="Lockstep: the plant's reply to a step: simulated time advanced to t and the odometry delivered by then.",
 )
 
-MESSAGES: dict[str, MessageSpec] = {s.type: s for s in (WHEEL_CMD, ODOMETRY, STEP, STEP_REPLY)}
-_BY_CLASS = {s.cls: s for s in MESSAGES.values()}
+RESET_REPLY = MessageSpec(
+    "reset",
+    ResetReply,
+    (
+        Field("plant", HEX_ID, "the plant that reset its odometry, 16 hex digits (as in status)"),
+        Field("t", TIME, "plant clock, s: when the odometry was zeroed"),
+        Field("resets", Integer(1, SEQ_LIMIT), "resets since the plant started, this one included"),
+    ),
+    doc="The reply to a query on snpid/<robot>/base/reset: the odometry pose is zero from t (the base did not move; the next odometry carries flag 4, reset).",
+)
 
+MESSAGES: dict[str, MessageSpec] = {s.type: s for s in (WHEEL_CMD, ODOMETRY, STEP, STEP_REPLY, RESET_REPLY)}
+_BY_CLASS = {s.cls: s for s in MESSAGES.values()}
 
 # ----------------------------------------------------------------------------- encoding
 _packer_kw = {"use_bin_type": True}
@@ -412,93 +611,111 @@ _packer_kw = {"use_bin_type": True}
 _local = threading.local()
 
 
+def _packer() -> Callable[[Any], bytes]:
+    pack = getattr(_local, "pack", None)
+    if pack is None:
+        pack = _local.pack = msgpack.Packer(**_packer_kw).pack
+    return pack
+
+
 def _pack(obj: Any) -> bytes:
-    packer = getattr(_local, "packer", None)
-    if packer is None:
-        packer = _local.packer = msgpack.Packer(**_packer_kw)
-    return packer.pack(obj)
+    return _packer()(obj)
 
 
-def encode(msg: WheelCommand | Odometry | StepRequest | StepReply) -> bytes:
+def encode(msg: WheelCommand | Odometry | StepRequest | StepReply | ResetReply) -> bytes:
     """Encode a message to msgpack bytes (floats as float64, so decoding is exact)."""
     spec = _BY_CLASS.get(type(msg))
     if spec is None:  # pragma: no cover - programming error
         raise TypeError(f"not a snpid message: {type(msg).__name__}")
-    return _pack(spec.to_map(msg))
+    try:
+        return _local.pack(spec.to_map(msg))
+    except AttributeError:  # this thread's first message
+        return _packer()(spec.to_map(msg))
 
 
 # ----------------------------------------------------------------------------- decoding
 _MAP_MARKERS = frozenset([*range(0x80, 0x90), 0xDE, 0xDF])  # msgpack fixmap, map 16, map 32
+_UNPACK_LIMITS = {"raw": False, "strict_map_key": True, "max_array_len": MAX_ARRAY_LEN, "max_map_len": MAX_MAP_LEN, "max_str_len": 1024, "max_bin_len": 1024, "max_ext_len": 0}
+# msgpack's exceptions that carry no text of their own
+_MSGPACK_REASONS = {"FormatError": "an invalid msgpack byte", "StackError": "nested too deeply", "OutOfData": "truncated"}
+
+
+def check_encoding(encoding: str) -> None:
+    """Raise :class:`MalformedMessage` unless a payload tagged ``encoding`` (``str(sample.encoding)``)
+    may be msgpack: :data:`ENCODING`, or untagged (Zenoh's default ``zenoh/bytes``, judged by its bytes)."""
+    if encoding != ENCODING and encoding != UNTAGGED:
+        raise MalformedMessage(f"payload tagged {encoding!r:.60}, expected {ENCODING!r} (or untagged)")
 
 
 def _unpack(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
-    if not isinstance(payload, (bytes, bytearray, memoryview)):
-        raise MalformedMessage(f"payload must be bytes, got {type(payload).__name__}")
+    if type(payload) is not bytes:
+        if not isinstance(payload, (bytes, bytearray, memoryview)):
+            raise MalformedMessage(f"payload must be bytes, got {type(payload).__name__}")
+        payload = bytes(payload)
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise OversizedMessage(f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
     if not payload or payload[0] not in _MAP_MARKERS:  # not a map: refused before msgpack is asked (a flood is mostly this)
-        raise MalformedMessage("not a msgpack map" if payload else "empty payload")
+        raise MalformedMessage(f"not a msgpack map (first byte 0x{payload[0]:02x})" if payload else "empty payload")
     try:
-        obj = msgpack.unpackb(
-            bytes(payload),
-            raw=False,
-            strict_map_key=True,
-            max_array_len=MAX_ARRAY_LEN,
-            max_map_len=MAX_MAP_LEN,
-            max_str_len=1024,
-            max_bin_len=1024,
-            max_ext_len=0,
-        )
+        obj = msgpack.unpackb(payload, **_UNPACK_LIMITS)
     except msgpack.ExtraData as exc:
-        raise MalformedMessage("trailing bytes after the message") from exc
+        raise MalformedMessage(f"{len(exc.extra)} trailing bytes after the message") from exc
     except ValueError as exc:  # msgpack raises ValueError subclasses for limits
         text = str(exc)
+        if "max_ext_len" in text:
+            raise MalformedMessage("a msgpack extension type (ext or timestamp): no field takes one") from exc
         if "exceeds max" in text:
             raise OversizedMessage(f"msgpack limit: {text}") from exc
-        raise MalformedMessage(f"not msgpack: {text}") from exc
+        raise MalformedMessage(f"not msgpack: {text or _MSGPACK_REASONS.get(type(exc).__name__, type(exc).__name__)}") from exc
     except Exception as exc:  # noqa: BLE001 - any unpack failure is malformed input
-        raise MalformedMessage(f"not msgpack: {type(exc).__name__}: {exc}") from exc
-    if not isinstance(obj, dict):
+        raise MalformedMessage(f"not msgpack: {type(exc).__name__}: {exc or _MSGPACK_REASONS.get(type(exc).__name__, 'unreadable')}") from exc
+    if type(obj) is not dict:  # pragma: no cover - the first byte said map
         raise MalformedMessage(f"message must be a map, got {type(obj).__name__}")
     return obj
 
 
 def _check_header(obj: dict[str, Any], expected: str) -> None:
     v = obj.get("v")
-    if v != SCHEMA_VERSION or isinstance(v, bool):
-        raise SchemaVersionError(f"schema version {v!r}, expected {SCHEMA_VERSION}")
+    if type(v) is not int or v != SCHEMA_VERSION:
+        raise SchemaVersionError(f"schema version {v!r:.40}, expected the integer {SCHEMA_VERSION}")
     kind = obj.get("type")
     if kind != expected:
-        raise WrongMessageType(f"message type {kind!r}, expected {expected!r}")
+        raise WrongMessageType(f"message type {kind!r:.40}, expected {expected!r}")
 
 
-def decode_wheel_cmd(payload: bytes) -> WheelCommand:
-    """Decode a ``wheel_cmd`` payload or raise a :class:`MessageError`."""
-    return WHEEL_CMD.from_map(_unpack(payload))
+def _decoder(spec: MessageSpec) -> Callable[[bytes], Any]:
+    fast, reference = spec.fast, spec.reference
+
+    def decode(payload: bytes) -> Any:
+        obj = _unpack(payload)
+        message = fast(obj)
+        return reference(obj) if message is None else message
+
+    decode.__name__ = decode.__qualname__ = f"decode_{spec.type}"
+    decode.__doc__ = f"Decode a ``{spec.type}`` payload or raise a :class:`MessageError`."
+    return decode
 
 
-def decode_odometry(payload: bytes) -> Odometry:
-    """Decode an ``odometry`` payload or raise a :class:`MessageError`."""
-    return ODOMETRY.from_map(_unpack(payload))
+decode_wheel_cmd: Callable[[bytes], WheelCommand] = _decoder(WHEEL_CMD)
+decode_odometry: Callable[[bytes], Odometry] = _decoder(ODOMETRY)
+decode_step_request: Callable[[bytes], StepRequest] = _decoder(STEP)
+decode_step_reply: Callable[[bytes], StepReply] = _decoder(STEP_REPLY)
+decode_reset_reply: Callable[[bytes], ResetReply] = _decoder(RESET_REPLY)
 
 
-def decode_step_request(payload: bytes) -> StepRequest:
-    """Decode a lockstep ``step`` request or raise a :class:`MessageError`."""
-    return STEP.from_map(_unpack(payload))
-
-
-def decode_step_reply(payload: bytes) -> StepReply:
-    """Decode a lockstep ``step_reply`` or raise a :class:`MessageError`."""
-    return STEP_REPLY.from_map(_unpack(payload))
+def decode_reference(payload: bytes, type: str) -> Any:
+    """The readable decoder (``MessageSpec.reference``) of a payload: what the fast ones must equal."""
+    return MESSAGES[type].reference(_unpack(payload))
 
 
 def encode_map(obj: dict[str, Any]) -> bytes:
-    """Encode a free-form map (status and reset replies) with the schema header."""
+    """Encode a free-form map (the status report) with the schema header."""
     return _pack({"v": SCHEMA_VERSION, **obj})
 
 
 def decode_map(payload: bytes, expected_type: str) -> dict[str, Any]:
-    """Decode a free-form map (status/reset replies), checking version and type only."""
+    """Decode a free-form map (the status report), checking version and type only: a report's
+    documented fields are there, and more may come without a new version (docs/wire.md)."""
     obj = _unpack(payload)
     _check_header(obj, expected_type)
     return obj

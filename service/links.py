@@ -58,6 +58,10 @@ from snpid.service.driver import LockstepLink, NotInCharge, PlantLost, Received,
 
 log = logging.getLogger("snpid.controller")
 
+# Every payload this side sends is tagged application/msgpack (docs/wire.md); what arrives tagged
+# otherwise (but untagged) is rejected as malformed by messages.check_encoding.
+ENCODING = zenoh.Encoding(msg.ENCODING)
+
 INBOX = 1024  # odometry messages held between two ticks (20 per tick at 20 Hz and 400 Hz odometry)
 # A tick that wakes more than this many periods after its deadline: the controller itself stalled.
 STALL_PERIODS = 3
@@ -242,6 +246,7 @@ class ZenohLink:
         try:
             for reply in self.session.get(key, timeout=timeout):
                 if reply.ok is not None:
+                    msg.check_encoding(str(reply.ok.encoding))
                     st = msg.decode_map(reply.ok.payload.to_bytes(), expected_type="status")
                     if want is None or st.get("plant") == want:
                         return st
@@ -289,7 +294,7 @@ class RealtimeZenohLink(ZenohLink):
     def open(self) -> "RealtimeZenohLink":
         super().open()
         self._declared.append(self.session.declare_subscriber(self.keys.odometry, self._on_odometry))
-        self._publisher = self.session.declare_publisher(self.keys.wheel_cmd, congestion_control=zenoh.CongestionControl.DROP, express=True)
+        self._publisher = self.session.declare_publisher(self.keys.wheel_cmd, encoding=ENCODING, congestion_control=zenoh.CongestionControl.DROP, express=True)
         self._declared.append(self._publisher)
         return self
 
@@ -309,6 +314,7 @@ class RealtimeZenohLink(ZenohLink):
     def _on_odometry(self, sample: zenoh.Sample) -> None:  # a Zenoh thread: decode, check, store, return
         t_rx = time.monotonic()
         try:
+            msg.check_encoding(str(sample.encoding))
             odom = msg.decode_odometry(sample.payload.to_bytes())
         except msg.MessageError as err:
             self._reject("odometry", err)
@@ -419,9 +425,10 @@ class LockstepZenohLink(LockstepLink, ZenohLink):
     def _step_over_zenoh(self, request: msg.StepRequest) -> msg.StepReply:
         when = f"simulated t = {request.t:.2f} s"
         self.check_alive(when)
-        for reply in self._querier.get(payload=msg.encode(request)):
+        for reply in self._querier.get(payload=msg.encode(request), encoding=ENCODING):
             if reply.ok is not None:
                 try:
+                    msg.check_encoding(str(reply.ok.encoding))
                     answer = msg.decode_step_reply(reply.ok.payload.to_bytes())
                 except msg.MessageError as err:
                     self._reject("step reply", err)

@@ -275,5 +275,6 @@ def test_bad_step_requests_get_a_coded_error_and_valid_steps_go_on(procs, client
     assert st_["node"]["step_rejected"] == dict(tally), (st_["node"]["step_rejected"], dict(tally))
     assert st_["node"]["counters"]["steps"] == 2 and st_["t"] == pytest.approx(0.1)
     assert st_["counters"]["rejected"]["out_of_range"] == 1 and st_["counters"]["limited"] == 1
-    assert st_["setpoints"] == [LIMIT, -LIMIT, 1.0, 2.0] and "limited" in st_["flag_names"]
+    # scaled to the limit with the direction kept: all four by one factor
+    assert st_["setpoints"] == [LIMIT, -LIMIT, LIMIT / 1e6, 2.0 * (LIMIT / 1e6)] and "limited" in st_["flag_names"]
     wheels_are_safe(st_)

@@ -10,7 +10,7 @@ import pytest
 
 from snpid.plant_sim.latency import LatencyModel
 from snpid.plant_sim.youbot import YoubotPlant, derive_seeds
-from snpid.protocol.messages import FLAG_LIMITED, FLAG_RESET, FLAG_TIMEOUT, StepRequest, WheelCommand, decode_step_reply, encode
+from snpid.protocol.messages import FLAG_LIMITED, FLAG_RESET, FLAG_STOPPED, FLAG_TIMEOUT, StepRequest, WheelCommand, decode_step_reply, encode
 from snpid.protocol.robot import PRESETS, MecanumKinematics
 
 G = PRESETS["youbot"]
@@ -127,6 +127,29 @@ def test_twist_command_maps_through_the_kinematics() -> None:
     p.advance(1.0)
     assert p.true_pose == pytest.approx((0.1, 0.2, 0.0), abs=1e-12)
     assert p.base.setpoints == pytest.approx(KIN.wheels_from_twist(0.1, 0.2, 0.0))
+
+
+def test_a_stop_by_command_and_a_watchdog_timeout_are_told_apart() -> None:
+    """FLAG_STOPPED: the owner's last applied command was all zeros; FLAG_TIMEOUT: the watchdog fired."""
+    p = YoubotPlant(G, watchdog=0.2)
+    p.receive_command(cmd(0, 0.0), 0.0)
+    p.advance(0.05)
+    assert not p.pop_odometry(0.05)[-1].flags & (FLAG_STOPPED | FLAG_TIMEOUT)
+    p.receive_command(cmd(1, 0.05, wheels=(0.0, 0.0, 0.0, 0.0)), 0.05)  # the owner stops the base
+    p.advance(0.1)
+    assert p.pop_odometry(0.1)[-1].flags & (FLAG_STOPPED | FLAG_TIMEOUT) == FLAG_STOPPED
+    p.advance(0.5)  # then falls silent: the watchdog fires too
+    assert p.pop_odometry(0.5)[-1].flags & (FLAG_STOPPED | FLAG_TIMEOUT) == FLAG_STOPPED | FLAG_TIMEOUT
+    p.receive_command(cmd(2, 0.5), 0.5)  # moving again: neither
+    p.advance(0.55)
+    assert not p.pop_odometry(0.55)[-1].flags & (FLAG_STOPPED | FLAG_TIMEOUT)
+    p.advance(1.0)  # a lost controller: the watchdog alone
+    assert p.pop_odometry(1.0)[-1].flags & (FLAG_STOPPED | FLAG_TIMEOUT) == FLAG_TIMEOUT
+    st = p.status()
+    assert st["counters"]["stops"] == 1 and st["counters"]["timeouts"] == 2 and st["flag_names"] == ["timeout"]
+    p.receive_command(cmd(3, 1.0, twist=(0.0, 0.0, 0.0)), 1.0)  # a zero twist is a stop too
+    p.advance(1.05)
+    assert p.pop_odometry(1.05)[-1].flags & FLAG_STOPPED and p.status()["flag_names"] == ["stopped"]
 
 
 def test_limited_flag() -> None:
