@@ -210,6 +210,12 @@ def whatif_lines(s: dict[str, Any]) -> list[str]:
     return out
 
 
+def decode_lines(s: dict[str, Any]) -> list[str]:
+    from benchmarks.bench_decode import render
+
+    return render(s).splitlines()[2:]
+
+
 def targets_lines(t: list[dict[str, Any]]) -> list[str]:
     rows = [[x["what"], x["target"], x["measured"], "yes" if x["met"] else ("no" if x["met"] is False else "–")] for x in t]
     return _table(["target", "goal", "measured", "met"], rows)
@@ -239,6 +245,7 @@ def render(report: dict[str, Any]) -> str:
         ("long", "3. Real-time loop quality", loop_lines),
         ("transport", "4. Transport", transport_lines),
         ("long", "5. Memory", memory_lines),
+        ("decode", "6a. Decoders and encoders against bare msgpack", decode_lines),
         ("whatif", "6. What-if: measured gains of possible changes", whatif_lines),
         ("flood", "7. Flood", flood_lines),
     ):

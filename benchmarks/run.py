@@ -1,6 +1,6 @@
 """Run the snpid benchmark suite and write ``report.json`` and ``report.md``.
 
-    python -m benchmarks [--quick] [--out benchmarks/results] [--only step,sim,whatif,transport,long,flood]
+    python -m benchmarks [--quick] [--out benchmarks/results] [--only step,sim,decode,whatif,transport,long,flood]
     python benchmarks/run.py [--quick] ...
 
 Sections (docs/benchmarks.md describes the method):
@@ -8,6 +8,8 @@ Sections (docs/benchmarks.md describes the method):
 * ``step``: controller step cost per axis and per 3-axis tick against peers
   (simple-pid, a numpy EKF-SNPID), and the full control tick with encoding;
 * ``sim``: in-process simulation throughput and the vectorised batch path;
+* ``decode``: the strict decoders and the encoders against bare msgpack on the same bytes
+  (``benchmarks/bench_decode.py``; target <= 2x);
 * ``whatif``: measured gains of possible speed-ups elsewhere in the code
   (monkeypatched in this process only);
 * ``transport``: delay the Zenoh path adds over the injected delay, lockstep
@@ -43,7 +45,7 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 from benchmarks.common import machine  # noqa: E402
 from benchmarks.report import render  # noqa: E402
 
-SECTIONS = ("step", "sim", "whatif", "transport", "long", "flood")
+SECTIONS = ("step", "sim", "decode", "whatif", "transport", "long", "flood")
 DEFAULT_OUT = Path(__file__).resolve().parent / "results"
 
 
@@ -73,6 +75,11 @@ def _targets(sections: dict[str, Any]) -> list[dict[str, Any]]:
     if "target" in sm:
         t = sm["target"]
         out.append({"what": "batch EKF-SNPID throughput, one core (best N)", "target": "≥ 1 M axis-steps/s", "measured": f"{t['measured_stepping'] / 1e6:.2f} M stepping, {t['measured_end_to_end'] / 1e6:.2f} M end to end ({t['speedup_vs_scalar']:.0f}× scalar)", "met": t["met"]})
+    dec = sections.get("decode", {})
+    for group in ("decode odometry", "decode wheel_cmd", "encode odometry", "encode wheel_cmd"):
+        if group in dec:
+            g = dec[group]
+            out.append({"what": f"{g['ours']} against {g['reference']}, same payload ({dec['method']['payload_bytes']['odometry' if 'odometry' in group else 'wheel_cmd']} B), median of per-round ratios", "target": "≤ 2×", "measured": f"{g['ratio']:.2f}×", "met": g["met"]})
     lg = sections.get("long", {})
     if "loops" in lg:
         dur = lg["method"]["duration_s"]
@@ -147,6 +154,10 @@ def main(argv: list[str] | None = None) -> int:
                 from benchmarks import bench_sim
 
                 res = bench_sim.run(ns.quick, log)
+            elif name == "decode":
+                from benchmarks import bench_decode
+
+                res = bench_decode.run(ns.quick, log)
             elif name == "whatif":
                 from benchmarks import bench_whatif
 

@@ -147,7 +147,7 @@ Vec4 = tuple[float, float, float, float]
 # Plain slots dataclasses, not frozen: a frozen one costs 6x as much to build (every field through
 # object.__setattr__), more than unpacking its bytes (benchmarks/bench_decode.py). No code changes
 # a message after it is built (a new one is made with dataclasses.replace); treat them as values.
-@dataclass(slots=True)
+@dataclass(slots=True, init=False)
 class WheelCommand:
     """A base velocity command (youBot ``setJointData`` / ``setBaseVelocity``).
 
@@ -160,9 +160,15 @@ class WheelCommand:
     twist: Vec3 | None = None
     session: int = 0
 
-    def __post_init__(self) -> None:
-        if self.wheels is None and self.twist is None:
+    def __init__(self, seq: int, sent: float, wheels: Vec4 | None, twist: Vec3 | None = None, session: int = 0) -> None:
+        # written out rather than a __post_init__: one call less per command decoded
+        if wheels is None and twist is None:
             raise FieldError("wheel_cmd needs wheels or twist")
+        self.seq = seq
+        self.sent = sent
+        self.wheels = wheels
+        self.twist = twist
+        self.session = session
 
 
 @dataclass(slots=True)
@@ -260,6 +266,10 @@ class Number:
         return {"type": "number"}
 
     def emit(self, x: str, env: dict[str, Any], out: list[str], pad: str) -> None:
+        if pad == "    ":  # a field of its own: its finiteness is checked with the others' at the end
+            env["_finite"].append(x)
+            out += [f"{pad}if type({x}) is not float:", f"{pad}    if type({x}) is int: {x} = float({x})", f"{pad}    else: return None"]
+            return
         # x - x is 0.0 for a finite float and NaN for NaN and +-inf
         out += [f"{pad}if type({x}) is float:", f"{pad}    if {x} - {x} != 0.0: return None", f"{pad}elif type({x}) is int: {x} = float({x})", f"{pad}else: return None"]
 
@@ -286,19 +296,24 @@ class Vector:
         items = [f"{x}_{i}" for i in range(self.n)]
         env["_vector"] = _vector
         out += [
-            f"{pad}if type({x}) is not list or len({x}) != {self.n}: return None",
+            f"{pad}if type({x}) is not tuple or len({x}) != {self.n}: return None",  # arrays unpack as tuples (use_list=False)
             f"{pad}{', '.join(items)}, = {x}",
-            f"{pad}if {' and '.join(f'type({a}) is float' for a in items)} and {' + '.join(f'({a} - {a})' for a in items)} == 0.0:",
-            f"{pad}    {x} = ({', '.join(items)},)",
+            f"{pad}if {' and '.join(f'type({a}) is float' for a in items)}:",
+            f"{pad}    {x}_sum = {' + '.join(items)}",  # finite: checked with the others' at the end
             f"{pad}else:",
             f"{pad}    {x} = _vector({x})",  # integers among the numbers (rare): the general rule
             f"{pad}    if {x} is None: return None",
+            f"{pad}    {x}_sum = 0.0",
         ]
+        if pad == "    ":
+            env["_finite"].append(f"{x}_sum")
+        else:  # inside a nullable: checked here
+            out.append(f"{pad}if {x}_sum - {x}_sum != 0.0: return None")
 
     encode = None  # msgpack packs a tuple as an array
 
 
-def _vector(value: list) -> tuple[float, ...] | None:
+def _vector(value: tuple) -> tuple[float, ...] | None:
     """A list of finite numbers as floats, or None."""
     out = []
     for item in value:
@@ -367,7 +382,7 @@ class ArrayOf:
         self.spec = spec
 
     def decode(self, value: Any, name: str) -> tuple[Any, ...]:
-        if type(value) is not list:
+        if type(value) is not list and type(value) is not tuple:
             raise FieldError(f"field {name!r} must be an array, got {type(value).__name__}")
         if len(value) > MAX_ARRAY_LEN:
             raise OversizedMessage(f"field {name!r} holds {len(value)} maps, more than {MAX_ARRAY_LEN}")
@@ -380,7 +395,7 @@ class ArrayOf:
     def emit(self, x: str, env: dict[str, Any], out: list[str], pad: str) -> None:
         env[f"_fast_{self.spec.type}"] = self.spec.fast
         out += [
-            f"{pad}if type({x}) is not list or len({x}) > {MAX_ARRAY_LEN}: return None",
+            f"{pad}if type({x}) is not tuple or len({x}) > {MAX_ARRAY_LEN}: return None",
             f"{pad}{x}_out = []",
             f"{pad}for {x}_item in {x}:",
             f"{pad}    if type({x}_item) is not dict: return None",
@@ -498,10 +513,10 @@ def _fast_builder(spec: MessageSpec, order: list[str]) -> Callable[[dict[str, An
     """``map -> message or None`` for ``spec``: the kinds' rules as straight-line code (the table's
     fields as local variables, no loop, no call per field), what :meth:`MessageSpec.reference`
     accepts and nothing else; None means "not valid: ask the reference why"."""
-    env: dict[str, Any] = {"C": spec.cls, "CHECK": spec.check}
+    env: dict[str, Any] = {"C": spec.cls, "CHECK": spec.check, "_finite": []}
     var = {f.name: f"x{i}" for i, f in enumerate(spec.fields)}
     lines = [
-        "def fast(obj):",
+        "def fast(obj, type=type, int=int, float=float, list=list, dict=dict, str=str, tuple=tuple, len=len, KeyError=KeyError):",  # builtins as locals: no global lookups
         f"    if len(obj) != {len(spec.fields) + 2}: return None",
         "    try:",
         f"        v = obj['v']; ty = obj['type']; {'; '.join(f'{var[f.name]} = obj[{f.name!r}]' for f in spec.fields)}",
@@ -510,6 +525,11 @@ def _fast_builder(spec: MessageSpec, order: list[str]) -> Callable[[dict[str, An
     ]
     for f in spec.fields:
         f.kind.emit(var[f.name], env, lines, "    ")
+    finite = env.pop("_finite")
+    if finite:
+        # one sum of every float: finite only if each is (a NaN or an infinity makes it NaN or
+        # infinite); an overflow of finite numbers is left to the reference, which accepts them
+        lines += [f"    s = {' + '.join(finite)}", "    if s - s != 0.0: return None"]
     lines.append(f"    m = C({', '.join(var[name] for name in order)})")
     if spec.check is not None:
         lines.append("    CHECK(m)")
@@ -635,7 +655,9 @@ def encode(msg: WheelCommand | Odometry | StepRequest | StepReply | ResetReply) 
 
 # ----------------------------------------------------------------------------- decoding
 _MAP_MARKERS = frozenset([*range(0x80, 0x90), 0xDE, 0xDF])  # msgpack fixmap, map 16, map 32
-_UNPACK_LIMITS = {"raw": False, "strict_map_key": True, "max_array_len": MAX_ARRAY_LEN, "max_map_len": MAX_MAP_LEN, "max_str_len": 1024, "max_bin_len": 1024, "max_ext_len": 0}
+# raw=False and strict_map_key=True are msgpack's defaults (str keys and values; a key is a str or bytes);
+# arrays as tuples: a vector is then already the message's tuple.
+_UNPACK_LIMITS = {"use_list": False, "max_array_len": MAX_ARRAY_LEN, "max_map_len": MAX_MAP_LEN, "max_str_len": 1024, "max_bin_len": 1024, "max_ext_len": 0}
 # msgpack's exceptions that carry no text of their own
 _MSGPACK_REASONS = {"FormatError": "an invalid msgpack byte", "StackError": "nested too deeply", "OutOfData": "truncated"}
 
@@ -684,12 +706,28 @@ def _check_header(obj: dict[str, Any], expected: str) -> None:
 
 
 def _decoder(spec: MessageSpec) -> Callable[[bytes], Any]:
+    """``payload -> message`` for ``spec``: exactly ``reference(_unpack(payload))``, faster.
+
+    The common case (a bytes map within the size limit) is unpacked without the unpacker's own
+    limits (msgpack then bounds every length by the payload's, 64 KiB at most; passing six keyword
+    arguments costs a quarter of the unpacking, benchmarks/bench_decode.py) and checked by the fast
+    decoder, which accepts only the table's exact layout: exact field sets, exact vector lengths,
+    at most MAX_ARRAY_LEN nested maps, no extension type, no long string, so nothing the limits
+    would refuse. Anything it does not accept is unpacked again with the limits (:func:`_unpack`)
+    and judged by the reference, which says why: the same code and reason as before.
+    """
     fast, reference = spec.fast, spec.reference
+    unpackb, markers, most = msgpack.unpackb, _MAP_MARKERS, MAX_PAYLOAD_BYTES
 
     def decode(payload: bytes) -> Any:
-        obj = _unpack(payload)
-        message = fast(obj)
-        return reference(obj) if message is None else message
+        if type(payload) is bytes and 0 < len(payload) <= most and payload[0] in markers:
+            try:
+                message = fast(unpackb(payload, use_list=False))
+            except Exception:  # noqa: BLE001 - msgpack's error, or a rule across fields: the reference names it
+                message = None
+            if message is not None:
+                return message
+        return reference(_unpack(payload))
 
     decode.__name__ = decode.__qualname__ = f"decode_{spec.type}"
     decode.__doc__ = f"Decode a ``{spec.type}`` payload or raise a :class:`MessageError`."

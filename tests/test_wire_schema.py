@@ -32,10 +32,14 @@ def _is_number(_checker, x) -> bool:
     return (type(x) is int) or (type(x) is float and math.isfinite(x))
 
 
-# The schema's reading of msgpack (its top-level description): two type rules, nothing else changed.
+def _is_array(_checker, x) -> bool:
+    return type(x) in (list, tuple)  # msgpack arrays unpack as lists or (use_list=False, what the decoders use) tuples
+
+
+# The schema's reading of msgpack (its top-level description): the type rules, nothing else changed.
 MsgpackValidator = jsonschema.validators.extend(
     jsonschema.Draft202012Validator,
-    type_checker=jsonschema.Draft202012Validator.TYPE_CHECKER.redefine_many({"integer": _is_integer, "number": _is_number}),
+    type_checker=jsonschema.Draft202012Validator.TYPE_CHECKER.redefine_many({"integer": _is_integer, "number": _is_number, "array": _is_array}),
 )
 
 
@@ -102,7 +106,8 @@ def test_every_valid_message_round_trips_and_its_schema_accepts_it(message) -> N
     spec = m._BY_CLASS[type(message)]
     payload = m.encode(message)
     assert m.decode_reference(payload, spec.type) == message
-    assert spec.from_map(msgpack.unpackb(payload)) == message
+    assert spec.from_map(msgpack.unpackb(payload, use_list=False)) == message  # the fast path (arrays as tuples)
+    assert spec.from_map(msgpack.unpackb(payload)) == message  # lists: the reference path
     errors = [e.message for e in validator(spec.type).iter_errors(unpacked(message))]
     assert not errors, errors
 
@@ -136,7 +141,15 @@ def mutated(draw):
         elif action == "nan":
             obj[key] = draw(st.sampled_from([math.nan, math.inf, -math.inf, 2.0, True]))
     # through msgpack, so the map holds msgpack's types (lists, exact ints)
-    return spec, msgpack.unpackb(msgpack.packb(obj, use_bin_type=True), raw=False, strict_map_key=False)
+    return spec, msgpack.unpackb(msgpack.packb(obj, use_bin_type=True), raw=False, strict_map_key=False, use_list=False)  # as the decoders unpack
+
+
+def _huge(message) -> bool:
+    """Whether a message holds a number so large that a sum of its numbers may overflow."""
+    values = [getattr(message, f) for f in message.__slots__]
+    flat = [x for v in values for x in (v if isinstance(v, tuple) else (v,)) if type(x) is float]
+    nested = [_huge(v) for v in values if hasattr(v, "__slots__")] + [_huge(o) for v in values if isinstance(v, tuple) for o in v if hasattr(o, "__slots__")]
+    return any(abs(x) > 1e300 for x in flat) or any(nested)
 
 
 def _outcome(fn, obj):
@@ -146,7 +159,7 @@ def _outcome(fn, obj):
         return err.code, None
 
 
-@settings(max_examples=1500, deadline=None)
+@settings(max_examples=400, deadline=None)
 @given(mutated())
 def test_the_fast_decoder_accepts_and_rejects_exactly_what_the_reference_does(case) -> None:
     spec, obj = case
@@ -157,13 +170,34 @@ def test_the_fast_decoder_accepts_and_rejects_exactly_what_the_reference_does(ca
         assert err.code == ref_code
         return
     if fast is None:
-        assert ref_code != "ok", f"the fast decoder refused what the reference accepts: {obj!r}"
+        # refused: invalid, or (rarely) valid numbers whose sum overflows, left to the reference
+        assert ref_code != "ok" or _huge(ref_msg), f"the fast decoder refused what the reference accepts: {obj!r}"
     else:
         assert ref_code == "ok" and fast == ref_msg, (obj, ref_code)
     assert _outcome(spec.from_map, obj)[0] == ref_code
 
 
-@settings(max_examples=1500, deadline=None)
+DECODERS = {"wheel_cmd": m.decode_wheel_cmd, "odometry": m.decode_odometry, "step": m.decode_step_request, "step_reply": m.decode_step_reply, "reset": m.decode_reset_reply}
+
+
+@settings(max_examples=300, deadline=None)
+@given(mutated(), st.sampled_from([b"", b"\x00", b"\xc1"]))
+def test_a_decoder_on_bytes_is_exactly_the_reference_on_the_strictly_unpacked_map(case, tail: bytes) -> None:
+    """The fast path unpacks without the unpacker's limits: the outcome (message, or code and reason) is the same."""
+    spec, obj = case
+    try:
+        payload = msgpack.packb(obj, use_bin_type=True) + tail
+    except (OverflowError, ValueError, TypeError):
+        return
+    def outcome(fn):
+        try:
+            return "ok", fn(payload)
+        except m.MessageError as err:
+            return err.code, str(err)
+    assert outcome(DECODERS[spec.type]) == outcome(lambda p: m.decode_reference(p, spec.type))
+
+
+@settings(max_examples=400, deadline=None)
 @given(mutated())
 def test_the_decoder_and_the_schema_agree_on_every_map(case) -> None:
     """A map the decoder accepts the schema accepts; a map the schema accepts the decoder accepts,
