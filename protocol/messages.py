@@ -60,7 +60,7 @@ ID_LIMIT = 2**64  # ids are unsigned 64-bit
 SEQ_LIMIT = 2**63
 # Bits of Odometry.flags.
 FLAG_TIMEOUT = 1  # the command watchdog has stopped the wheels
-FLAG_LIMITED = 2  # the last applied command was clamped to the wheel limit
+FLAG_LIMITED = 2  # the last applied command was scaled down to the wheel limit (all four wheels by one factor)
 FLAG_RESET = 4  # odometry was reset since the previous message
 FLAG_CONTESTED = 8  # a command or step from a session other than ``owner`` was refused since the previous message
 FLAG_STOPPED = 16  # the owner's last applied command was all zeros: the wheels were stopped by command, not by the watchdog

@@ -313,3 +313,11 @@ def test_the_plants_counters_are_the_contracts() -> None:
     status = YoubotPlant(PRESETS["youbot"]).status()
     assert set(status["counters"]) == {*wire.PLANT_COUNTERS, *wire.DERIVED_COUNTERS, "rejected"}
     assert list(status["counters"]["rejected"]) == list(m.ERROR_CODES)
+
+
+def test_docs_wire_md_names_every_counter_flag_and_reply_error() -> None:
+    from conftest import REPO_ROOT
+
+    text = (REPO_ROOT / "docs" / "wire.md").read_text()
+    for name in [*wire.PLANT_COUNTERS, *wire.DERIVED_COUNTERS, *m.FLAGS.values(), *m.REPLY_ERRORS]:
+        assert f"`{name}`" in text, name
