@@ -96,7 +96,7 @@ def run(quick: bool = False, log=print) -> dict[str, Any]:
     params = {"kp": 0.3, "ki": {"x": 0.2, "y": 0.2, "theta": 0.1}}
     out["micro"] = side_by_side(
         {
-            "WheelCommand(...) (frozen slots dataclass)": _loop(lambda: M.WheelCommand(seq=1, sent=0.1, wheels=w)),
+            "WheelCommand(...) (slots dataclass, its own __init__)": _loop(lambda: M.WheelCommand(seq=1, sent=0.1, wheels=w)),
             "non-frozen slots dataclass, same fields": _loop(lambda: _PlainCommand(1, 0.1, w)),
             "all(math.isfinite(x) for x in wheels)": _loop(lambda: all(math.isfinite(x) for x in w)),
             "math.isfinite(w0 + w1 + w2 + w3)": _loop(lambda: isf(w[0] + w[1] + w[2] + w[3])),

@@ -23,6 +23,10 @@ Zenoh I/O (keys from ``snpid.protocol.keys``, robot id ``--robot``, plant id ``-
   sees it can use everything above; then, with ``--endpoint-out FILE``, the bound endpoint
   (``--port 0``: any free port) is written to FILE for the launcher.
 
+Every msgpack payload it sends (odometry, status, reset and step replies) is tagged
+``application/msgpack``, error replies ``text/plain;charset=utf-8``; a command or step tagged
+with another encoding is rejected as malformed (``messages.check_encoding``, docs/wire.md).
+
 Inboxes are bounded (:data:`INBOX`) and drained on a budget per cycle (:data:`BUDGET`): a
 flood of any rate on any key cannot stop the odometry; what does not fit is dropped and
 counted by cause (``node.inbox_dropped``).

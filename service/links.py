@@ -27,6 +27,10 @@ A controller that stalled itself
     has not delivered yet and measures the plant's silence from when it resumed, so a stalled
     controller is not taken for a lost plant; the stall is counted and named in any failure.
 
+Encodings
+    Commands and steps go out tagged ``application/msgpack``; odometry, step and status replies
+    tagged with another encoding (untagged is judged by its bytes) are rejected as malformed
+    (``messages.check_encoding``, docs/wire.md).
 :class:`RealtimeZenohLink`
     The odometry subscriber's callback decodes, checks the plant and appends
     ``(odometry, time.monotonic())`` to a bounded inbox (full: the oldest goes, counted
