@@ -658,6 +658,7 @@ _MAP_MARKERS = frozenset([*range(0x80, 0x90), 0xDE, 0xDF])  # msgpack fixmap, ma
 # raw=False and strict_map_key=True are msgpack's defaults (str keys and values; a key is a str or bytes);
 # arrays as tuples: a vector is then already the message's tuple.
 _UNPACK_LIMITS = {"use_list": False, "max_array_len": MAX_ARRAY_LEN, "max_map_len": MAX_MAP_LEN, "max_str_len": 1024, "max_bin_len": 1024, "max_ext_len": 0}
+_UNPACK_LIST_LIMITS = {**_UNPACK_LIMITS, "use_list": True}  # a report (status): plain lists, as JSON has them
 # msgpack's exceptions that carry no text of their own
 _MSGPACK_REASONS = {"FormatError": "an invalid msgpack byte", "StackError": "nested too deeply", "OutOfData": "truncated"}
 
@@ -669,7 +670,8 @@ def check_encoding(encoding: str) -> None:
         raise MalformedMessage(f"payload tagged {encoding!r:.60}, expected {ENCODING!r} (or untagged)")
 
 
-def _unpack(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
+def _unpack(payload: bytes | bytearray | memoryview, lists: bool = False) -> dict[str, Any]:
+    """The strict unpacking of a payload (arrays as tuples, or as lists with ``lists``), or the MessageError that says why."""
     if type(payload) is not bytes:
         if not isinstance(payload, (bytes, bytearray, memoryview)):
             raise MalformedMessage(f"payload must be bytes, got {type(payload).__name__}")
@@ -679,7 +681,7 @@ def _unpack(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
     if not payload or payload[0] not in _MAP_MARKERS:  # not a map: refused before msgpack is asked (a flood is mostly this)
         raise MalformedMessage(f"not a msgpack map (first byte 0x{payload[0]:02x})" if payload else "empty payload")
     try:
-        obj = msgpack.unpackb(payload, **_UNPACK_LIMITS)
+        obj = msgpack.unpackb(payload, **(_UNPACK_LIST_LIMITS if lists else _UNPACK_LIMITS))
     except msgpack.ExtraData as exc:
         raise MalformedMessage(f"{len(exc.extra)} trailing bytes after the message") from exc
     except ValueError as exc:  # msgpack raises ValueError subclasses for limits
@@ -754,7 +756,7 @@ def encode_map(obj: dict[str, Any]) -> bytes:
 def decode_map(payload: bytes, expected_type: str) -> dict[str, Any]:
     """Decode a free-form map (the status report), checking version and type only: a report's
     documented fields are there, and more may come without a new version (docs/wire.md)."""
-    obj = _unpack(payload)
+    obj = _unpack(payload, lists=True)
     _check_header(obj, expected_type)
     return obj
 
