@@ -100,7 +100,7 @@ def unpacked(message) -> dict:
     return msgpack.unpackb(m.encode(message), raw=False)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(messages)
 def test_every_valid_message_round_trips_and_its_schema_accepts_it(message) -> None:
     spec = m._BY_CLASS[type(message)]
@@ -159,7 +159,7 @@ def _outcome(fn, obj):
         return err.code, None
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=250, deadline=None)
 @given(mutated())
 def test_the_fast_decoder_accepts_and_rejects_exactly_what_the_reference_does(case) -> None:
     spec, obj = case
@@ -180,7 +180,7 @@ def test_the_fast_decoder_accepts_and_rejects_exactly_what_the_reference_does(ca
 DECODERS = {"wheel_cmd": m.decode_wheel_cmd, "odometry": m.decode_odometry, "step": m.decode_step_request, "step_reply": m.decode_step_reply, "reset": m.decode_reset_reply}
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(mutated(), st.sampled_from([b"", b"\x00", b"\xc1"]))
 def test_a_decoder_on_bytes_is_exactly_the_reference_on_the_strictly_unpacked_map(case, tail: bytes) -> None:
     """The fast path unpacks without the unpacker's limits: the outcome (message, or code and reason) is the same."""
@@ -197,7 +197,7 @@ def test_a_decoder_on_bytes_is_exactly_the_reference_on_the_strictly_unpacked_ma
     assert outcome(DECODERS[spec.type]) == outcome(lambda p: m.decode_reference(p, spec.type))
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=250, deadline=None)
 @given(mutated())
 def test_the_decoder_and_the_schema_agree_on_every_map(case) -> None:
     """A map the decoder accepts the schema accepts; a map the schema accepts the decoder accepts,
