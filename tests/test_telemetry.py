@@ -198,9 +198,9 @@ def opts(tmp_path: Path, name: str = "run.rrd", **kw) -> TelemetryOptions:
 # --------------------------------------------------------------------------- tests
 
 
-def test_streaming_rows_to_rrd(tmp_path: Path) -> None:
+def test_streaming_ticks_to_rrd(tmp_path: Path) -> None:
     recs = make_run(60)
-    tele = Telemetry(opts(tmp_path, column_threshold=10**9))  # force the per-tick rr.log path
+    tele = Telemetry(opts(tmp_path))
     sink = tele.start(meta(with_path=True))
     assert sink.stream is None and sink.rrd == tmp_path / "run.rrd"
     tele.log_event("info", "start", t=0.0)
@@ -228,9 +228,9 @@ def test_batch_send_columns_to_rrd(tmp_path: Path) -> None:
     check_recording(tmp_path / "run.rrd", recs, with_path=False, wall=False)
 
 
-def test_rows_and_columns_paths_write_the_same_entities(tmp_path: Path) -> None:
+def test_streamed_and_batched_ticks_write_the_same_entities(tmp_path: Path) -> None:
     recs = make_run(30)
-    a = Telemetry(opts(tmp_path, "rows.rrd", column_threshold=10**9))
+    a = Telemetry(opts(tmp_path, "rows.rrd", file_chunk_ticks=7))  # streamed, in chunks of 7 ticks and the rest
     a.start(meta())
     for r in recs:
         a.log_tick(r)
@@ -252,13 +252,31 @@ def test_rows_and_columns_paths_write_the_same_entities(tmp_path: Path) -> None:
     assert {k: v for k, v in temporal_counts(ra).items() if k != "/events"} == dict(per_tick)
 
 
-def test_grouped_streaming_keeps_every_tick(tmp_path: Path) -> None:
+def test_streamed_ticks_go_to_the_file_in_chunks_of_file_chunk_ticks(tmp_path: Path) -> None:
+    """A chunk costs ~1.5 KB of schema whatever its rows: the file gets few large ones (issue 17)."""
     recs = make_run(25)
-    tele = Telemetry(opts(tmp_path, group_ticks=10))
+    tele = Telemetry(opts(tmp_path, file_chunk_ticks=10))
+    tele.start(meta())
+    for r in recs:
+        tele.log_tick(r)
+    assert tele.close().ticks_logged == 25
+    check_recording(tmp_path / "run.rrd", recs, with_path=True, wall=True)
+    from rerun.chunk import RrdReader
+
+    rows = sorted(c.num_rows for c in RrdReader(tmp_path / "run.rrd").stream() if c.entity_path == "/tracking/x" and not c.is_static)
+    assert rows == [5, 10, 10]
+
+
+def test_a_partial_chunk_is_written_after_file_chunk_seconds_without_close(tmp_path: Path) -> None:
+    recs = make_run(25)
+    tele = Telemetry(opts(tmp_path, file_chunk_ticks=1000, file_chunk_seconds=0.2))
     tele.start(meta())
     for r in recs[:3]:
         tele.log_tick(r)
-    time.sleep(0.4)  # a partial group is logged after 0.25 s without new ticks
+    end = time.monotonic() + 60.0  # a hang guard, not a timing assertion: it is sent long before
+    while tele._stats.ticks_logged < 3 and time.monotonic() < end:
+        time.sleep(0.01)
+    assert tele._stats.ticks_logged == 3  # sent while the run goes on
     for r in recs[3:]:
         tele.log_tick(r)
     assert tele.close().ticks_logged == 25
@@ -411,7 +429,9 @@ def test_serve_and_rrd_together(tmp_path: Path) -> None:
     summary = tele.close()
     assert summary.errors == [] and summary.ticks_logged == 15
     verify(tmp_path / "s.rrd")
-    assert temporal_counts(read_back(tmp_path / "s.rrd"))["/tracking/theta"] == 15
+    info = read_back(tmp_path / "s.rrd")
+    assert temporal_counts(info)["/tracking/theta"] == 15
+    assert len(info["/tracking/theta"]["batches"]) == 1  # the file's stream: one chunk, whatever the live one sent
 
 
 def test_log_plot_as_encoded_image(tmp_path: Path) -> None:

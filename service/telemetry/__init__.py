@@ -23,12 +23,12 @@ Design
   viewer can take seconds) and logs. ``log_tick`` drops (and counts) a record when more
   than ``queue_size`` messages are pending; the drop count is logged as an event and as
   ``timing/telemetry_dropped`` and returned by :meth:`Telemetry.close`.
-* Each tick becomes a list of ``(entity, kind, payload)`` rows (:func:`tick_rows`). The
-  streaming path logs them with ``rr.log`` (about 30-50 µs per entity); when the thread
-  has fallen behind (``column_threshold`` ticks pending) and for :meth:`Telemetry.log_batch`
-  (lockstep runs, sweeps) the same rows are grouped per entity and sent with
-  ``rr.send_columns`` (a fixed ~100-200 µs per entity whatever the number of rows). Both
-  paths therefore produce the same entities and one row per tick.
+* Each tick becomes a list of ``(entity, kind, payload)`` rows (:func:`tick_rows`), sent in
+  chunks with ``rr.send_columns`` (one chunk per entity per call): to a live viewer what
+  arrived every ``live_flush`` s, to a file every ``file_chunk_ticks`` ticks (or
+  ``file_chunk_seconds``), each batch of :meth:`Telemetry.log_batch` as it is. A chunk costs
+  ~1.5 KB of schema whatever its rows, so large chunks make a file ~10x smaller than a chunk
+  per tick (issue 17); a live sink and a file are one recording on two streams.
 * Timelines: ``step`` (sequence), ``sim_time`` (duration, ``TickRecord.t``) and, when
   ``TickRecord.wall`` is set, ``wall_time`` (timestamp; the monotonic ``wall`` mapped to
   the epoch with one offset taken at start). Rerun's automatic ``log_time``/``log_tick``

@@ -81,7 +81,8 @@ class Telemetry:
         self._summary: TelemetrySummary | None = None
         self.dropped = 0
         self._stats = TelemetrySummary()
-        self._rec: Any = None
+        self._rec: Any = None  # the recording (a _Fanout when it goes live and to a file)
+        self._streams: list["_Stream"] = []
         self._wall_offset = time.time() - time.monotonic()
         self._last_index: tuple[int, float, float | None] = (0, 0.0, None)
         self._ready = threading.Event()
@@ -231,62 +232,63 @@ class Telemetry:
         except Exception as exc:  # keep draining so callers never notice
             st.errors.append(f"opening the recording failed: {exc!r}")
             self._rec = None
+            self._streams = []
         finally:
             self._ready.set()
         builder = RowBuilder(self.meta or RunMeta(), self.options.wheel_arrow_scale)
         styled: set[str] = set()
         reported_drops = 0
         last_drop_report = 0.0
-        pending: Any = None
-        buf: list[TickRecord] = []
-        group = max(1, int(self.options.group_ticks))
+        streams = self._streams
 
-        def flush_ticks() -> None:
-            if not buf:
+        def flush(stream: "_Stream") -> None:
+            ticks, stream.pending, stream.since = stream.pending, [], None
+            if not ticks:
                 return
             try:
-                if self._rec is not None:
-                    if len(buf) >= self.options.column_threshold:
-                        self._send_columns(rr, builder, buf, styled)
-                    else:
-                        for tk in buf:
-                            self._log_rows(rr, builder, tk, styled)
-                    st.ticks_logged += len(buf)
+                self._send_columns(rr, stream.rec, ticks)
+                if stream.counts:
+                    st.ticks_logged += len(ticks)
             except Exception as exc:
                 if len(st.errors) < 20:
                     st.errors.append(f"logging failed: {exc!r}")
-            buf.clear()
+
+        def flush_due(now: float, everything: bool = False) -> None:
+            for stream in streams:
+                if stream.pending and (everything or len(stream.pending) >= stream.max_ticks or now - stream.since >= stream.max_age):  # type: ignore[operator]
+                    flush(stream)
+
+        def timeout(now: float) -> float | None:
+            due = [stream.since + stream.max_age - now for stream in streams if stream.since is not None]
+            return max(0.0, min(due)) if due else None
 
         while True:
-            if pending is not None:
-                msg, pending = pending, None
-            else:
-                try:
-                    msg = self._q.get(timeout=0.25) if buf else self._q.get()
-                except queue.Empty:  # a held group waited long enough: log it
-                    flush_ticks()
-                    continue
+            try:
+                msg = self._q.get(timeout=timeout(time.monotonic()))
+            except queue.Empty:  # a chunk waited long enough: send it
+                flush_due(time.monotonic())
+                continue
             if isinstance(msg, TickRecord):
-                buf.append(msg)
-                # take whatever else is pending (catch up column-wise when behind)
-                while self._q.qsize() > 0 and len(buf) < 4096:
-                    nxt = self._q.get_nowait()
-                    if isinstance(nxt, TickRecord):
-                        buf.append(nxt)
-                    else:
-                        pending = nxt
-                        break
-                if len(buf) >= group or pending is not None:
-                    flush_ticks()
+                if self._rec is not None:
+                    prepared = self._prepare(rr, builder, msg, styled)
+                    now = time.monotonic()
+                    for stream in streams:
+                        if stream.since is None:
+                            stream.since = now
+                        stream.pending.append(prepared)
+                    flush_due(now)
             else:
-                flush_ticks()  # keep the order of ticks and other messages
                 if msg is _STOP:
+                    flush_due(0.0, everything=True)
                     break
                 try:
                     if msg[0] == "batch":
                         try:
                             if self._rec is not None:
-                                self._send_columns(rr, builder, msg[1], styled)
+                                flush_due(0.0, everything=True)  # the ticks before it first: chunks stay sorted
+                                ticks = [self._prepare(rr, builder, r, styled) for r in msg[1]]
+                                for stream in streams:
+                                    self._send_columns(rr, stream.rec, ticks)
                                 st.ticks_logged += len(msg[1])
                                 st.batches += 1
                         finally:
@@ -335,9 +337,7 @@ class Telemetry:
         opts, sink, meta = self.options, self.sink, self.meta or RunMeta()
         assert sink is not None
         rec = rr.RecordingStream(opts.application_id, recording_id=opts.recording_id)
-        rec.set_log_time_enabled(False)
-        rec.set_log_tick_enabled(False)
-        sinks: list[Any] = []
+        sinks: list[Any] = []  # the live ones
         if sink.stream == "spawn":
             kwargs = dict(port=int(sink.port or 9876), hide_welcome_screen=True, executable_path=rerun_executable())
             try:
@@ -359,20 +359,33 @@ class Telemetry:
             sinks.append(rr.GrpcSink(sink.url))
         elif sink.stream == "serve":
             sinks.append(rr.GrpcServerSink(bind_ip=opts.bind, port=int(sink.port or 9876)))
-        if sink.rrd is not None:
-            sinks.append(rr.FileSink(str(sink.rrd)))
         bp = None
         if opts.blueprint:
             try:
                 bp = default_blueprint(meta)
             except Exception as exc:  # a broken layout must not cost the data
                 self._stats.errors.append(f"building the blueprint failed: {exc!r}")
-        # The blueprint goes after the sinks, as the default: Rerun 0.41's set_sinks(default_blueprint=...)
-        # onto a FileSink whose disk fills while it writes blocks for ever (measured on a 12 KiB tmpfs, 4 of 5).
-        rec.set_sinks(*sinks)
-        if bp is not None:
-            rec.send_blueprint(bp, make_active=False, make_default=True)
-        self._rec = rec
+        # A live sink and a file get a stream each, of the same recording: a viewer wants small
+        # chunks soon, a file few large ones (a chunk costs ~1.5 KB of schema whatever its rows).
+        streams: list[_Stream] = []
+        if sinks:
+            streams.append(_Stream(rec, sinks, opts.live_flush, 4096))
+        if sink.rrd is not None:
+            file_rec = rec if not sinks else rr.RecordingStream(opts.application_id, recording_id=rec.get_recording_id())
+            streams.append(_Stream(file_rec, [rr.FileSink(str(sink.rrd))], opts.file_chunk_seconds, opts.file_chunk_ticks))
+        if not streams:
+            raise RuntimeError("no sink to record to")
+        streams[-1].counts = True  # ticks_logged: what reached the last stream (the file, else the viewer)
+        for stream in streams:
+            stream.rec.set_log_time_enabled(False)
+            stream.rec.set_log_tick_enabled(False)
+            # The blueprint goes after the sinks, as the default: Rerun 0.41's set_sinks(default_blueprint=...)
+            # onto a FileSink whose disk fills while it writes blocks for ever (measured on a 12 KiB tmpfs, 4 of 5).
+            stream.rec.set_sinks(*stream.sinks)
+            if bp is not None:
+                stream.rec.send_blueprint(bp, make_active=False, make_default=True)
+        self._streams = streams
+        self._rec = streams[0].rec if len(streams) == 1 else _Fanout([stream.rec for stream in streams])
         name = opts.recording_name or " ".join(p for p in (meta.scenario, meta.controller) if p) or "snpid run"
         rec.send_recording_name(name)
         self._log_meta(rr, meta)
@@ -431,47 +444,31 @@ class Telemetry:
             names, colors, widths = style
             self._rec.log(entity, rr.SeriesLines(names=names, colors=colors, widths=widths), static=True)
 
-    def _log_rows(self, rr: Any, builder: RowBuilder, r: TickRecord, styled: set[str]) -> None:
-        rec = self._rec
+    def _prepare(self, rr: Any, builder: RowBuilder, r: TickRecord, styled: set[str]) -> "_Tick":
+        """A tick as its index and rows, built once whichever streams it goes to (the builder keeps state)."""
         wall = None if r.wall is None else r.wall + self._wall_offset
-        self._set_index(r.step, r.t, wall)
-        self._last_index = (r.step, r.t, wall)
-        for entity, kind, payload in builder.rows(r):
+        rows = builder.rows(r)
+        for entity, kind, payload in rows:
             if entity not in styled:
                 self._style(rr, entity, kind, payload, styled)
-            if kind == "scalars":
-                rec.log(entity, rr.Scalars(payload))
-            elif kind == "points":
-                rec.log(entity, rr.Points2D.from_fields(positions=payload))
-            elif kind == "arrows":
-                rec.log(entity, rr.Arrows2D.from_fields(origins=payload[0], vectors=payload[1]))
-            elif kind == "strips":
-                rec.log(entity, rr.LineStrips2D.from_fields(strips=payload))
+        self._last_index = (r.step, r.t, wall)
+        return (int(r.step), float(r.t), wall, rows)
 
-    def _send_columns(self, rr: Any, builder: RowBuilder, records: Sequence[TickRecord], styled: set[str]) -> None:
+    def _send_columns(self, rr: Any, rec: Any, ticks: Sequence["_Tick"]) -> None:
+        """The ticks as one chunk per entity (two if some ticks have a wall time and some not)."""
         import numpy as np
 
-        rec = self._rec
         groups: dict[str, tuple[str, list[int], list[Any]]] = {}
-        steps: list[int] = []
-        times: list[float] = []
-        walls: list[float | None] = []
-        for i, r in enumerate(records):
-            steps.append(int(r.step))
-            times.append(float(r.t))
-            walls.append(None if r.wall is None else r.wall + self._wall_offset)
-            for entity, kind, payload in builder.rows(r):
+        for i, (_, _, _, rows) in enumerate(ticks):
+            for entity, kind, payload in rows:
                 g = groups.get(entity)
                 if g is None:
                     g = groups[entity] = (kind, [], [])
-                    if entity not in styled:
-                        self._style(rr, entity, kind, payload, styled)
                 g[1].append(i)
                 g[2].append(payload)
-        last = records[-1]
-        self._last_index = (last.step, last.t, walls[-1])
-        step_a = np.asarray(steps, dtype=np.int64)
-        time_a = np.asarray(times, dtype=np.float64)
+        step_a = np.asarray([tk[0] for tk in ticks], dtype=np.int64)
+        time_a = np.asarray([tk[1] for tk in ticks], dtype=np.float64)
+        walls = [tk[2] for tk in ticks]
         for entity, (kind, idx, payloads) in groups.items():
             # rows with and without a wall time go in separate calls (an index column is dense)
             with_wall = [j for j, i in enumerate(idx) if walls[i] is not None]
@@ -501,6 +498,42 @@ class Telemetry:
         self._rec.log("timing/telemetry_dropped", rr.Scalars([float(dropped)]))
         self._log_event(rr, "WARN", f"telemetry fell behind: {dropped} tick records dropped so far (queue full)", None, time.time())
         self._stats.events += 1
+
+
+_Tick = tuple  # (step, t, wall epoch or None, rows): a tick ready to send
+
+
+class _Stream:
+    """One RecordingStream, its sinks, and the ticks waiting to be its next chunk."""
+
+    __slots__ = ("rec", "sinks", "max_age", "max_ticks", "pending", "since", "counts")
+
+    def __init__(self, rec: Any, sinks: list[Any], max_age: float, max_ticks: int) -> None:
+        self.rec = rec
+        self.sinks = sinks
+        self.max_age = max_age  # s: send the pending ticks once the oldest waited this long
+        self.max_ticks = max_ticks
+        self.pending: list[_Tick] = []
+        self.since: float | None = None  # when the oldest pending tick arrived (monotonic)
+        self.counts = False
+
+
+class _Fanout:
+    """Every call made on it is made on each stream (one recording, live and in a file)."""
+
+    def __init__(self, recs: list[Any]) -> None:
+        self._recs = recs
+
+    def __getattr__(self, name: str) -> Any:
+        methods = [getattr(rec, name) for rec in self._recs]
+
+        def call(*args: Any, **kwargs: Any) -> Any:
+            out = None
+            for m in methods:
+                out = m(*args, **kwargs)
+            return out
+
+        return call
 
 
 class TickBatcher:

@@ -51,8 +51,13 @@ class TelemetryOptions:
     bind: str = "127.0.0.1"  # serve: address to listen on
     queue_size: int = 1024  # pending messages before log_tick drops
     pending_batches: int = 4  # log_batch(wait=True) waits while this many such batches are queued
-    column_threshold: int = 8  # ticks in hand from which the thread uses send_columns instead of rr.log
-    group_ticks: int = 1  # streaming: log ticks in groups of this many (latency group*dt, ~10x cheaper at 10)
+    # Chunks (issue 17): each send_columns call is one chunk per entity, and a chunk costs ~1.5 KB
+    # of schema whatever its rows. A live viewer gets what arrived every live_flush s; the file
+    # gets chunks of file_chunk_ticks ticks (or file_chunk_seconds, whichever first), written on
+    # close too: 10 minutes at 20 Hz are ~1.2 KB a tick (was 11.3 KB with a chunk per tick).
+    live_flush: float = 0.5  # s: the most a live viewer lags behind the run
+    file_chunk_ticks: int = 1024  # ticks per chunk in the .rrd
+    file_chunk_seconds: float = 60.0  # s: the most the .rrd lags behind the run (what a SIGKILL loses)
     blueprint: bool = True  # send the default dashboard blueprint
     wheel_arrow_scale: float = 0.5  # s: wheel arrow length = rim speed (m/s) * scale
     connect_timeout: float = 0.5  # s, reachability probe for connect mode
@@ -64,6 +69,10 @@ class TelemetryOptions:
             raise ValueError(f"telemetry mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if self.queue_size < 1:
             raise ValueError("queue_size must be >= 1")
+        if self.file_chunk_ticks < 1:
+            raise ValueError("file_chunk_ticks must be >= 1")
+        if not (self.live_flush > 0.0 and self.file_chunk_seconds > 0.0):
+            raise ValueError("live_flush and file_chunk_seconds must be > 0 s")
         if self.rrd is not None:
             self.rrd = Path(self.rrd)
         if self.default_rrd is not None:
