@@ -50,7 +50,7 @@ CellSpec = tuple[ControllerOptions, PlantOptions]
 
 def unsupported(copts: ControllerOptions, popts: PlantOptions | None = None) -> str | None:
     """Why the batch engine cannot run this cell (None: it can, and equals ``simulate``)."""
-    return _unsupported(copts.controller, plant_options_for(copts, popts), copts.resolved_scenario())
+    return _unsupported(copts.controller, plant_options_for(copts, popts, in_process=True), copts.resolved_scenario())
 
 
 def _unsupported(controller: str, popts: PlantOptions, scn: Scenario) -> str | None:
@@ -62,7 +62,7 @@ def _unsupported(controller: str, popts: PlantOptions, scn: Scenario) -> str | N
 
 def batch_key(copts: ControllerOptions, popts: PlantOptions | None = None, params: Mapping[str, Any] | None = None) -> tuple:
     """Cells with equal keys can run in one batch (``params``: ``copts.controller_params()`` if known)."""
-    return _batch_key(copts, plant_options_for(copts, popts), copts.resolved_scenario(), copts.controller_params() if params is None else params)
+    return _batch_key(copts, plant_options_for(copts, popts, in_process=True), copts.resolved_scenario(), copts.controller_params() if params is None else params)
 
 
 def _batch_key(copts: ControllerOptions, popts: PlantOptions, scn: Scenario, params: Mapping[str, Any]) -> tuple:
@@ -109,9 +109,9 @@ class _Resolved:
         try:
             rp = self.plants.get(key)
         except TypeError:  # an unhashable field: no caching
-            return plant_options_for(c, p)
+            return plant_options_for(c, p, in_process=True)
         if rp is None:
-            rp = self.plants[key] = plant_options_for(c, p)
+            rp = self.plants[key] = plant_options_for(c, p, in_process=True)
         return rp
 
     def unsupported(self, c: ControllerOptions, rp: PlantOptions, scn: Scenario) -> str | None:

@@ -55,14 +55,16 @@ class InProcessLink(LockstepLink):
         return super().read(now, behind)
 
 
-def plant_options_for(controller: ControllerOptions, plant: PlantOptions | None = None) -> PlantOptions:
+def plant_options_for(controller: ControllerOptions, plant: PlantOptions | None = None, *, in_process: bool = False) -> PlantOptions:
     """Plant options matching a controller run: the scenario's geometry and initial pose, the run's seed and robot id.
 
-    The plant runs in lockstep for ``lockstep`` and ``inprocess`` runs, in real time otherwise.
+    The plant runs in lockstep for ``lockstep`` and ``inprocess`` runs and whenever ``in_process``
+    (``simulate``, the batch engine: simulated time, whatever the options' mode), in real time
+    otherwise; the mode also chooses the default odometry rate (``DEFAULT_ODOM_RATE``).
     """
     scenario = controller.resolved_scenario()
     base = plant if plant is not None else PlantOptions()
-    mode = "realtime" if controller.mode == "realtime" else "lockstep"
+    mode = "realtime" if controller.mode == "realtime" and not in_process else "lockstep"
     return base.replace(geometry=scenario.geometry, initial_pose=scenario.initial_pose, seed=controller.seed, mode=mode, robot=controller.robot)
 
 
@@ -87,7 +89,7 @@ def simulate(
     results of the ticks done.
     """
     controller.validate()
-    plant = plant_options_for(controller, plant)
+    plant = plant_options_for(controller, plant, in_process=True)
     columns = spilling_columns() if columns is None else columns
     loop, scenario = build_loop(controller, t_start=0.0, record_states=keep_records or on_tick is not None, columns=columns)
     model = build_plant(plant, t0=0.0)

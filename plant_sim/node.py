@@ -44,7 +44,6 @@ SIGINT/SIGTERM (or ``stop_event``) stop it cleanly: tokens and declarations are 
 from __future__ import annotations
 
 import collections
-import dataclasses
 import json
 import logging
 import os
@@ -312,36 +311,49 @@ class PlantNode:
             log.warning("lockstep mode: ignoring wheel commands on %s (send them in %s steps)", self.keys.wheel_cmd, self.keys.step)
         return bool(self._tokens or self._cmds or self._queries)
 
+    def _due_before_commands(self) -> float:
+        """Now, or the receive time of the oldest command waiting (the model must not pass it:
+        a command acts at its receive time + the injected delay, exactly)."""
+        now = time.monotonic()
+        try:
+            return min(now, self._cmds[0][1])
+        except IndexError:
+            return now
+
     def _advance(self, now: float) -> None:
         self.plant.advance(now)
-        for o in self.plant.pop_odometry(now):
-            o = dataclasses.replace(o, sent=time.monotonic())
-            self._publisher.put(msg.encode(o))
+        put, encode, clock = self._publisher.put, msg.encode, time.monotonic
+        for o in self.plant.pop_odometry(now, clock):
+            put(encode(o))
             self.counters["odom_published"] += 1
 
     def _wait(self, deadline: float | None) -> None:
-        """Sleep until ``deadline`` (monotonic) or a wake-up: Event wait to ~1 ms before, then spin."""
+        """Sleep until ``deadline`` (monotonic) or a wake-up, whichever comes first.
+
+        No spinning: at the default 1 kHz odometry the next event is always under a millisecond
+        away, and spinning to it would hold a core. The process's timer slack is 1 µs
+        (:func:`fine_timer_slack`), so a wait wakes ~30 µs late rather than ~80 µs.
+        """
         cap = 0.1 if self.stop_event is not None else 1.0
-        while not self._wake.is_set():
-            if self._stopping():
-                return
-            if deadline is None:
-                self._wake.wait(cap)
-                continue
-            remaining = deadline - time.monotonic()
-            if remaining <= 0.0:
-                return
-            if remaining > 0.0015:
-                self._wake.wait(min(cap, remaining - 0.001))
-            else:
-                time.sleep(0)
+        if self._stopping():
+            return
+        if deadline is None:
+            self._wake.wait(cap)
+            return
+        remaining = deadline - time.monotonic()
+        if remaining > 0.0:
+            self._wake.wait(min(cap, remaining))
 
     def serve(self, session: Any) -> None:
         """Declare everything, run the loop until stopped, undeclare."""
+        import zenoh as _zenoh  # the plant's shell imports Zenoh only once it runs (tests/test_layers.py)
+
         keys = self.keys
         declared: list[Any] = []
         try:
-            self._publisher = session.declare_publisher(keys.odometry)
+            # express: each sample leaves at once instead of waiting to be batched with the next
+            # (1 kHz: the newest sample is what a controller needs); DROP as every stream here
+            self._publisher = session.declare_publisher(keys.odometry, congestion_control=_zenoh.CongestionControl.DROP, express=True)
             declared.append(self._publisher)
             declared.append(session.declare_subscriber(keys.wheel_cmd, self._on_cmd))
             declared.append(session.declare_queryable(keys.status, self._queue_query(_STATUS)))
@@ -363,6 +375,11 @@ class PlantNode:
                 write_endpoint(self.options.endpoint_out, {"plant": id_text(self.plant_id), "endpoint": self.endpoint, "robot": self.options.robot, "pid": os.getpid()})
             while not self._stopping():
                 self._wake.clear()
+                if realtime:  # what is due goes out before the inboxes are read (no publish lag behind a query)
+                    self._advance(self._due_before_commands())
+                    if not (self._cmds or self._tokens or self._queries or self._rx_rejected):
+                        self._wait(self.plant.next_event_time())
+                        continue
                 more = self._drain()
                 if realtime:
                     self._advance(time.monotonic())
@@ -399,6 +416,24 @@ class PlantNode:
         st["stop_reason"] = self.stop_reason
         st["delays"] = {"cmd": list(self.plant.cmd_queue.delays), "odom": list(self.plant.odom_queue.delays)}
         return st
+
+
+def fine_timer_slack() -> bool:
+    """Set this process's timer slack to 1 ns (Linux ``prctl(PR_SET_TIMERSLACK)``); True if set.
+
+    The default 50 µs slack lets the kernel wake a sleeping thread up to 50 µs after its timeout
+    to group wake-ups; the plant publishes odometry on such wake-ups (1 kHz), and every
+    microsecond of slack is publish lag. Measured here: a 1 ms ``Event.wait`` wakes p50 81 µs
+    late with the default slack, 28 µs with 1 ns. Elsewhere (not Linux) it does nothing.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0) == 0  # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        return False
 
 
 def _drop(query: Any) -> None:
@@ -440,6 +475,7 @@ def run_plant(options: PlantOptions, stop_event: threading.Event | None = None) 
     previous: dict[int, Any] = {}
     if threading.current_thread() is threading.main_thread():  # this process is the plant's
         sys.setswitchinterval(SWITCH_INTERVAL)  # the odometry's thread gets the GIL back soon from the callbacks
+        fine_timer_slack()
 
         def on_signal(signum: int, _frame: Any) -> None:
             node.request_stop(f"{signal.Signals(signum).name} received")

@@ -45,6 +45,12 @@ LOG_LEVELS = ("debug", "info", "warning", "error")
 # The fastest odometry a plant publishes: 1 kHz, the youBot's EtherCAT cycle. It bounds what one
 # lockstep step may span (snpid.protocol.messages.max_step_span: 0.108 s at 1 kHz, 5.4 s at 20 Hz).
 MAX_ODOM_RATE = 1000.0
+# The odometry rate when none is given, by mode (issue 17). Real time: the youBot's 1 kHz, so the
+# newest odometry at a control tick is under 1 ms old (plus the transport and the injected delay)
+# whatever the two processes' start phase; at 20 Hz it was 0-50 ms old depending on that phase.
+# Lockstep (and in process): 20 Hz, sampled at the 20 Hz ticks themselves (t = k/20), so it is
+# as fresh (age = the injected delay, rounded up to the period) and a step carries one sample.
+DEFAULT_ODOM_RATE = {"realtime": MAX_ODOM_RATE, "lockstep": 20.0}
 
 
 # ----------------------------------------------------------------------------- values as text
@@ -151,7 +157,7 @@ PLANT_MODEL_OPTIONS = OptionTable(
         _row("quantize_rpm", "--quantize-rpm", False, "Round wheel setpoints to whole motor rpm, as the youBot driver does.", PLANT_PANEL),
         _row("encoder_ticks", "--encoder-ticks", False, "Read wheel angles in whole encoder ticks.", PLANT_PANEL),
         _row("watchdog", "--watchdog", 0.2, "No wheel command for this long stops the wheels (0 disables the watchdog).", PLANT_PANEL, **_DURATION),
-        _row("odom_rate", "--odom-rate", 20.0, f"Odometry rate, Hz (at most {MAX_ODOM_RATE:g}). In real time the plant's and the controller's clocks are not phase-aligned: at 20 Hz the newest odometry is up to 50 ms old at a tick.", PLANT_PANEL, unit="Hz", parse=number("an odometry rate", lo=0.0, lo_open=True, hi=MAX_ODOM_RATE), metavar="HZ"),
+        _row("odom_rate", "--odom-rate", None, f"Odometry rate, Hz (at most {MAX_ODOM_RATE:g}). Default: {DEFAULT_ODOM_RATE['realtime']:g} in real time (the youBot's EtherCAT cycle: the newest odometry is under 1 ms old at a tick, plus transport), {DEFAULT_ODOM_RATE['lockstep']:g} in lockstep (sampled at the ticks). In real time the plant's and the controller's clocks are not phase-aligned: at 20 Hz the newest odometry is 0-50 ms old at a tick, depending on when the processes started.", PLANT_PANEL, unit="Hz", parse=number("an odometry rate", lo=0.0, lo_open=True, hi=MAX_ODOM_RATE), metavar="HZ"),
     ]
 )
 
@@ -220,7 +226,7 @@ class PlantOptions:
     quantize_rpm: bool = _DEFAULTS["quantize_rpm"]
     encoder_ticks: bool = _DEFAULTS["encoder_ticks"]
     watchdog: float | None = _DEFAULTS["watchdog"]
-    odom_rate: float = _DEFAULTS["odom_rate"]
+    odom_rate: float | None = _DEFAULTS["odom_rate"]  # None: DEFAULT_ODOM_RATE of the mode
     cmd_latency: LatencyModel = field(default_factory=LatencyModel)
     odom_latency: LatencyModel = field(default_factory=LatencyModel)
     seed: int = _DEFAULTS["seed"]
@@ -248,7 +254,7 @@ class PlantOptions:
         else:
             if isinstance(self.watchdog, bool) or not isinstance(self.watchdog, (int, float)) or math.isnan(self.watchdog) or self.watchdog < 0.0:
                 raise ValueError(f"watchdog must be >= 0 s (0 disables it), got {self.watchdog!r}")
-        if isinstance(self.odom_rate, bool) or not isinstance(self.odom_rate, (int, float)) or not (math.isfinite(self.odom_rate) and 0.0 < self.odom_rate <= MAX_ODOM_RATE):
+        if self.odom_rate is not None and (isinstance(self.odom_rate, bool) or not isinstance(self.odom_rate, (int, float)) or not (math.isfinite(self.odom_rate) and 0.0 < self.odom_rate <= MAX_ODOM_RATE)):
             raise ValueError(f"odometry rate must be a number in (0, {MAX_ODOM_RATE:g}] Hz, got {self.odom_rate!r}")
         if self.plant_id is not None and (isinstance(self.plant_id, bool) or not isinstance(self.plant_id, int) or not 0 <= self.plant_id < 2**64):
             raise ValueError(f"plant id must be a 64-bit unsigned integer, got {self.plant_id!r}")
@@ -274,8 +280,13 @@ class PlantOptions:
         return g if self.wheel_limit is None else g.with_limit(float(self.wheel_limit))
 
     @property
+    def resolved_odom_rate(self) -> float:
+        """The odometry rate, Hz: ``odom_rate``, or the mode's default (:data:`DEFAULT_ODOM_RATE`)."""
+        return DEFAULT_ODOM_RATE[self.mode] if self.odom_rate is None else float(self.odom_rate)
+
+    @property
     def odom_period(self) -> float:
-        return 1.0 / self.odom_rate
+        return 1.0 / self.resolved_odom_rate
 
     def session_config(self) -> SessionConfig:
         return SessionConfig.plant(self.port, self.host, self.zenoh_config)
@@ -283,6 +294,7 @@ class PlantOptions:
     def to_dict(self) -> dict[str, Any]:
         """Plain types (JSON/msgpack), inf as None."""
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        d["odom_rate"] = self.resolved_odom_rate  # what the plant ran at, also when the mode chose it
         d["cmd_latency"] = self.cmd_latency.to_dict()
         d["odom_latency"] = self.odom_latency.to_dict()
         for k in ("zenoh_config", "status_out", "endpoint_out"):

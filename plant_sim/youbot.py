@@ -59,7 +59,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -399,9 +399,12 @@ class YoubotPlant:
         return nxt
 
     # ------------------------------------------------------------------ outputs
-    def pop_odometry(self, t: float) -> list[Odometry]:
-        """Odometry delivered by ``t``, in delivery order, with ``sent`` = delivery time."""
-        return [replace(o, sent=when) for when, o in self.odom_queue.pop_due(t)]
+    def pop_odometry(self, t: float, stamp: Callable[[], float] | None = None) -> list[Odometry]:
+        """Odometry delivered by ``t``, in delivery order, with ``sent`` = delivery time, or
+        ``stamp()`` when given (a real-time shell: the clock when it is published)."""
+        if stamp is None:
+            return [replace(o, sent=when) for when, o in self.odom_queue.pop_due(t)]
+        return [replace(o, sent=stamp()) for _, o in self.odom_queue.pop_due(t)]
 
     @property
     def flags(self) -> int:

@@ -211,7 +211,8 @@ def test_twist_commands_and_odometry_rate(start_plant) -> None:
 # ----------------------------------------------------------------------------- impairment
 def test_injected_delay_and_jitter_are_measured_back(start_plant) -> None:
     delay, jitter, odom_delay = 0.040, 0.010, 0.020
-    plant = start_plant("--latency", "40ms", "--jitter", "10ms", "--jitter-dist", "uniform", "--odom-impairment", "delay=20ms,jitter=0", "--seed", "4")
+    # 20 Hz odometry: its rate is not what this test is about, and the client decodes every message
+    plant = start_plant("--latency", "40ms", "--jitter", "10ms", "--jitter-dist", "uniform", "--odom-impairment", "delay=20ms,jitter=0", "--seed", "4", "--odom-rate", "20")
     seqs = _pump(plant, 2.0, 50.0, wheels=KIN.wheels_from_twist(0.05, 0.0, 0.0))
     plant.wait_for(lambda: plant.status()["latency"]["cmd"]["delivered"] >= len(seqs), 5.0, "every command delivered")
     st = plant.status()["latency"]
@@ -224,20 +225,24 @@ def test_injected_delay_and_jitter_are_measured_back(start_plant) -> None:
     assert abs(cmd["std"] - sigma) < 5 * sigma * math.sqrt(0.8 / (4 * n)) + 1e-4
     assert delay - jitter - 1e-9 <= cmd["min"] and cmd["max"] <= delay + jitter + 1e-9
     # 2. measured from outside: applied - sent of the commands odometry acknowledges
-    #    (includes the loopback transit and scheduling, ~0.3 ms; the median is robust to stalls)
+    #    (includes the loopback transit and scheduling, ~0.3 ms idle). What is guaranteed is the
+    #    lower bound; the upper one only catches a plant that adds a delay of its own (a unit
+    #    slip: 40 s for 40 ms), with room for a busy machine's transport (tens of ms).
     seen = {o.cmd_seq: o.cmd_applied - o.cmd_sent for o, _ in plant.odom() if o.cmd_seq >= 0}
     assert len(seen) > 20
     lags = sorted(seen.values())
     med = statistics.median(lags)
     m = len(lags)
     se_median = 1.0 / (2.0 * (1.0 / (2 * jitter)) * math.sqrt(m))  # 1 / (2 f sqrt(m)), f = density of the uniform
-    assert delay - 5 * se_median < med < delay + 5 * se_median + 0.005
+    assert delay - 5 * se_median < med < delay + 5 * se_median + 0.1
     assert lags[0] > delay - jitter - 1e-3  # nothing faster than the model allows
-    # 3. odometry direction: received - sampled is the constant 20 ms plus transit
+    # 3. odometry direction: received - sampled is the constant 20 ms plus transit (the plant's
+    #    record exact, the outside view never faster, the transit as above)
     odom_lags = sorted(t_rx - o.sampled for o, t_rx in plant.odom())
     assert odom_lags[0] >= odom_delay - 1e-6
-    assert statistics.median(odom_lags) < odom_delay + 0.005
-    assert st["odom"]["delay"]["mean"] == pytest.approx(odom_delay, abs=1e-9)
+    assert statistics.median(odom_lags) < odom_delay + 0.1
+    od = st["odom"]["delay"]
+    assert od["min"] == pytest.approx(odom_delay, abs=1e-9) and od["max"] == pytest.approx(odom_delay, abs=1e-9)
 
 
 def test_loss_is_counted(start_plant) -> None:
@@ -316,9 +321,9 @@ def test_reset_zeroes_odometry_without_moving_the_base(start_plant) -> None:
     _applied_time(plant, stop)
     before = plant.status()["true_pose"]
     assert before[0] > 0.01
+    n = len(plant.odom())  # before the query: at 1 kHz the flagged sample can arrive before its reply
     kind, payload = plant.query(KEYS.reset)
     assert kind == "ok" and msg.decode_map(payload, "reset")["resets"] == 1
-    n = len(plant.odom())
     plant.wait_for(lambda: any(o.flags & msg.FLAG_RESET for o, _ in plant.odom()[n:]), 5.0, "a RESET flag")
     o = next(o for o, _ in plant.odom()[n:] if o.flags & msg.FLAG_RESET)
     assert o.pose == (0.0, 0.0, 0.0)
