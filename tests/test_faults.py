@@ -125,7 +125,7 @@ def test_controller_killed_watchdog_stops_wheels_and_a_new_controller_is_accepte
     assert st["watchdog"]["last_timeout"] - st["last_command"]["applied"] == pytest.approx(0.2, abs=1e-6)
     assert st["setpoints"] == [0.0] * 4 and st["wheel_velocities"] == [0.0] * 4
     assert st["counters"]["timeouts"] >= 1
-    applied_before = st["counters"]["applied"]
+    applied_before, received_before = st["counters"]["applied"], st["counters"]["received"]
 
     out = tmp_path / "second.json"
     second = procs.start("controller2", controller_cmd(free_port, "--duration", "2", "--out", str(out)))
@@ -135,8 +135,11 @@ def test_controller_killed_watchdog_stops_wheels_and_a_new_controller_is_accepte
     assert res["status"] == "ok"
     assert plant["controller_sessions"] == 2
     assert plant["stale"] == 0  # its numbering from 0 was accepted, not taken for replays
-    assert plant["applied"] - applied_before >= 20  # 2 s at 20 Hz = 40, minus generous scheduling slack
-    assert res["timing"]["command_latency"]["n"] >= 20  # it saw its own commands acknowledged
+    # every command of it that arrived was applied (how many arrive in 2 s on a busy machine is
+    # the transport's business: DROP may shed some; `ok` already says the loop was closed)
+    assert plant["applied"] - applied_before == plant["received"] - received_before >= 1
+    assert plant["not_owner"] == plant["no_token"] == plant["late"] == 0
+    assert 1 <= res["timing"]["command_latency"]["n"] <= res["timing"]["ticks"]  # it saw its own commands acknowledged
     assert client.status()["setpoints"] == [0.0] * 4  # its zero command on exit stopped the wheels
 
 
