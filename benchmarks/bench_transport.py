@@ -37,6 +37,7 @@ from __future__ import annotations
 import collections
 import json
 import logging
+import math
 import tempfile
 import threading
 import time
@@ -59,7 +60,7 @@ def _wait(pred, timeout: float) -> bool:
     return False
 
 
-def added_delay(duration: float, log=print, workdir: Path | None = None) -> dict[str, Any]:
+def added_delay(duration: float, log=print, workdir: Path | None = None, odom_rate: float | None = None) -> dict[str, Any]:
     import zenoh
 
     from snpid.protocol.session import free_port
@@ -67,14 +68,14 @@ def added_delay(duration: float, log=print, workdir: Path | None = None) -> dict
     from snpid.plant_sim.latency import LatencyModel
     from snpid.plant_sim.options import PlantOptions
     from snpid.protocol import messages as msg
-    from snpid.protocol.keys import Keys
+    from snpid.protocol.keys import Keys, id_text, new_id
     from snpid.protocol.session import SessionConfig
     from snpid.service.scheduler import DeadlineScheduler
 
     work = Path(workdir or tempfile.mkdtemp(prefix="snpid-bench-transport-"))
     port = free_port()
     lat = LatencyModel(delay=INJECTED)
-    popts = PlantOptions(mode="realtime", cmd_latency=lat, odom_latency=lat, log_level="warning", watchdog=0.0)
+    popts = PlantOptions(mode="realtime", cmd_latency=lat, odom_latency=lat, log_level="warning", watchdog=0.0, odom_rate=odom_rate)
     keys = Keys(popts.robot)
     plant_log = open(work / "plant-transport.log", "wb")
     plant = Child("plant", plant_argv(popts, port, work / "plant-transport-status.json"), stderr=plant_log)
@@ -93,11 +94,23 @@ def added_delay(duration: float, log=print, workdir: Path | None = None) -> dict
                 if sample.kind == zenoh.SampleKind.PUT:
                     alive.set()
 
-            watcher = session.liveliness().declare_subscriber(keys.alive_plant, on_token, history=True)
+            watcher = session.liveliness().declare_subscriber(keys.alive_plants, on_token, history=True)
             sub = session.declare_subscriber(keys.odometry, on_odom)
             pub = session.declare_publisher(keys.wheel_cmd, congestion_control=zenoh.CongestionControl.DROP, express=True)
             if not _wait(lambda: alive.is_set() and len(odom) > 0, 30.0):
                 raise RuntimeError("plant did not come up within 30 s")
+            # a controller session: the plant takes commands only from a session whose token it has seen
+            sid = new_id()
+            token = session.liveliness().declare_token(keys.alive_controller(sid))
+
+            def knows_us() -> bool:
+                for reply in session.get(keys.status, timeout=2.0):
+                    if reply.ok is not None:
+                        return id_text(sid) in msg.decode_map(reply.ok.payload.to_bytes(), "status").get("controllers", ())
+                return False
+
+            if not _wait(knows_us, 30.0):
+                raise RuntimeError("the plant did not see this session's token within 30 s")
             time.sleep(0.5)  # let the subscriber side settle
             odom.clear()
             sched = DeadlineScheduler(0.05, start=time.monotonic() + 0.05)
@@ -107,7 +120,7 @@ def added_delay(duration: float, log=print, workdir: Path | None = None) -> dict
                 if k >= steps:
                     break
                 t = time.monotonic()
-                pub.put(msg.encode(msg.WheelCommand(seq=k, sent=t, wheels=(0.0, 0.0, 0.0, 0.0))))
+                pub.put(msg.encode(msg.WheelCommand(seq=k, sent=t, wheels=(0.0, 0.0, 0.0, 0.0), session=sid)))
                 sent[k] = t
             time.sleep(2 * INJECTED + 0.2)
             # query round trip, no injected delay
@@ -117,7 +130,7 @@ def added_delay(duration: float, log=print, workdir: Path | None = None) -> dict
                     if reply.ok is not None:
                         query_rtt.append(time.monotonic() - t0)
                 time.sleep(0.02)
-            for ent in (sub, pub, watcher):
+            for ent in (sub, pub, watcher, token):
                 ent.undeclare()
         finally:
             session.close()
@@ -150,6 +163,7 @@ def added_delay(duration: float, log=print, workdir: Path | None = None) -> dict
         applied = {}
     ms = lambda d: {k: (v * 1e3 if isinstance(v, float) else v) for k, v in d.items()}  # noqa: E731
     return {
+        "odom_rate_hz": popts.resolved_odom_rate,
         "injected_ms_each_way": INJECTED * 1e3,
         "commands_sent": len(sent),
         "commands_acknowledged": len(acked),
@@ -226,10 +240,146 @@ def lockstep_throughput(duration: float, log=print, workdir: Path | None = None)
     return out
 
 
+def bare_round_trips(n: int, workdir: Path) -> list[float]:
+    """``n`` query round trips (s) from this process to a bare Zenoh queryable in a child
+    (``benchmarks.roundtrip_child``: 150 B each way, the reply sent from Zenoh's callback)."""
+    import subprocess
+    import sys
+
+    import zenoh
+
+    from benchmarks.common import child_env
+    from benchmarks.roundtrip_child import KEY, PAYLOAD
+    from snpid.protocol.session import SessionConfig, free_port
+
+    port = free_port()
+    with open(workdir / "roundtrip-child.log", "ab") as err:
+        child = subprocess.Popen([sys.executable, "-m", "benchmarks.roundtrip_child", str(port)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, env=child_env())
+    try:
+        assert child.stdout is not None and child.stdout.readline().strip() == b"ready"
+        with zenoh.open(SessionConfig.client(port).to_zenoh()) as session:
+            querier = session.declare_querier(KEY, timeout=5.0)
+            for _ in range(200):  # warm-up; the first gets wait for the declaration to arrive
+                for _reply in querier.get(payload=PAYLOAD):
+                    break
+            out = []
+            clock = time.perf_counter
+            for _ in range(n):
+                t = clock()
+                for reply in querier.get(payload=PAYLOAD):
+                    reply.ok.payload.to_bytes()
+                    break
+                out.append(clock() - t)
+            querier.undeclare()
+        return out
+    finally:
+        if child.stdin is not None:
+            child.stdin.close()
+        child.wait(10)
+
+
+def lockstep_step_intervals(steps: int, workdir: Path) -> tuple[list[float], str]:
+    """The tick intervals (s) of a real ``ControllerNode`` (EKF-SNPID, ``sinusoid``) in this
+    process stepping a lockstep plant child ``steps`` times, and the run's status."""
+    from snpid.cli.launch import Child, plant_argv
+    from snpid.plant_sim.options import PlantOptions
+    from snpid.protocol.session import free_port
+    from snpid.service.node import ControllerNode
+    from snpid.service.options import ControllerOptions
+
+    port = free_port()
+    with open(workdir / "plant-lockstep.log", "ab") as plant_log:
+        plant = Child("plant", plant_argv(PlantOptions(mode="lockstep", geometry="paper-sim", log_level="warning"), port), stderr=plant_log)
+        stamps: list[float] = []
+        logging.getLogger("snpid.controller").setLevel(logging.WARNING)
+        try:
+            copts = ControllerOptions(scenario="sinusoid", controller="ekf-snpid", mode="lockstep", duration=steps * 0.05, port=port, startup_timeout=30.0)
+            res = ControllerNode(copts, on_tick=lambda rec: stamps.append(time.perf_counter())).run()
+        finally:
+            plant.stop(timeout=10.0)
+    return list(np.diff(stamps)), str(res.get("status"))
+
+
+def lockstep_against_bare(rounds: int, steps: int, log=print, workdir: Path | None = None) -> dict[str, Any]:
+    """Lockstep ticks/s as a share of the bound a bare query round trip sets, side by side.
+
+    Each round runs, in shuffled order, ``steps`` bare round trips and a lockstep run of
+    ``steps`` ticks; per round, bound = 1 / median round trip, lockstep = 1 / median tick
+    interval, ratio = lockstep / bound; reported: medians over rounds.
+    """
+    import random
+
+    work = Path(workdir or tempfile.mkdtemp(prefix="snpid-bench-rtt-"))
+    work.mkdir(parents=True, exist_ok=True)
+    per_round = []
+    for r in range(rounds):
+        order = ["bare", "lockstep"]
+        random.shuffle(order)
+        got: dict[str, Any] = {}
+        for what in order:
+            if what == "bare":
+                got["bare"] = bare_round_trips(steps, work)
+            else:
+                got["lockstep"], got["status"] = lockstep_step_intervals(steps, work)
+        bare, lock = float(np.median(got["bare"])), float(np.median(got["lockstep"]))
+        per_round.append({"bare_rtt_p50_us": bare * 1e6, "bare_rtt_p90_us": float(np.percentile(got["bare"], 90)) * 1e6, "lockstep_interval_p50_us": lock * 1e6, "lockstep_interval_p90_us": float(np.percentile(got["lockstep"], 90)) * 1e6, "ratio": bare / lock, "status": got["status"]})
+        log(f"  lockstep vs bare round {r + 1}/{rounds}: bare {bare * 1e6:.0f} us, step {lock * 1e6:.0f} us, ratio {bare / lock:.2f}")
+    med = lambda k: float(np.median([p[k] for p in per_round]))  # noqa: E731
+    return {
+        "rounds": rounds,
+        "steps_per_round": steps,
+        "bare_rtt_p50_us": med("bare_rtt_p50_us"),
+        "bound_per_s": 1e6 / med("bare_rtt_p50_us"),
+        "lockstep_interval_p50_us": med("lockstep_interval_p50_us"),
+        "lockstep_per_s": 1e6 / med("lockstep_interval_p50_us"),
+        "ratio_median": med("ratio"),
+        "ratio_min": min(p["ratio"] for p in per_round),
+        "ratio_max": max(p["ratio"] for p in per_round),
+        "per_round": per_round,
+    }
+
+
+def odometry_freshness(duration: float, rounds: int, log=print, workdir: Path | None = None) -> dict[str, Any]:
+    """Real-time runs at 1 kHz (the default) and 20 Hz odometry, side by side: the odometry's age
+    at a tick (results ``timing.odom_age``) and the CPU both processes spent (getrusage of the
+    waited-for children). Each round runs both rates in shuffled order; medians over rounds."""
+    import random
+    import resource
+
+    from snpid.cli.launch import run_networked
+    from snpid.plant_sim.options import PlantOptions
+    from snpid.service.options import ControllerOptions
+
+    work = Path(workdir or tempfile.mkdtemp(prefix="snpid-bench-fresh-"))
+    rows: dict[float, list[dict[str, Any]]] = {1000.0: [], 20.0: []}
+    for r in range(rounds):
+        rates = list(rows)
+        random.shuffle(rates)
+        for rate in rates:
+            copts = ControllerOptions(scenario="sinusoid", controller="ekf-snpid", mode="realtime", duration=duration, startup_timeout=30.0)
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            with open(work / f"fresh-{rate:g}.log", "ab") as err:
+                results, code = run_networked(copts, PlantOptions(mode="realtime", log_level="warning", odom_rate=rate), workdir=work / f"fresh-{rate:g}-{r}", handle_signals=False, stderr=err)
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            age = results.get("timing", {}).get("odom_age", {})
+            cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+            rows[rate].append({"status": results.get("status"), "age_p50_ms": 1e3 * age.get("p50", math.nan), "age_p99_ms": 1e3 * age.get("p99", math.nan), "age_max_ms": 1e3 * age.get("max", math.nan), "cpu_s": cpu, "cpu_share_of_a_core": cpu / duration, "odom_received": results.get("counters", {}).get("controller", {}).get("odom_received")})
+            log(f"  odometry at {rate:g} Hz, round {r + 1}/{rounds}: {results.get('status')}, age p50 {rows[rate][-1]['age_p50_ms']:.2f} ms, CPU {cpu:.1f} s")
+    med = lambda rate, k: float(np.median([x[k] for x in rows[rate]]))  # noqa: E731
+    summary = {f"{rate:g}Hz": {k: med(rate, k) for k in ("age_p50_ms", "age_p99_ms", "age_max_ms", "cpu_s", "cpu_share_of_a_core")} | {"statuses": [x["status"] for x in rows[rate]]} for rate in rows}
+    return {"duration_s": duration, "rounds": rounds, "summary": summary, "cpu_ratio_1kHz_over_20Hz": float(np.median([a["cpu_s"] / b["cpu_s"] for a, b in zip(rows[1000.0], rows[20.0])])), "per_round": {f"{k:g}Hz": v for k, v in rows.items()}}
+
+
 def run(quick: bool = False, log=print, workdir: Path | None = None) -> dict[str, Any]:
     duration = 10.0 if quick else 60.0
     log(f"  transport: plant with {INJECTED * 1e3:g} ms each way, commands at 20 Hz for {duration:g} s")
     added = added_delay(duration, log, workdir)
-    log("  transport added delay done")
+    log("  transport added delay done (1 kHz odometry, the default)")
+    added_20 = added_delay(duration, log, workdir, odom_rate=20.0)
+    log("  transport added delay done (20 Hz odometry)")
+    fresh = odometry_freshness(10.0 if quick else 30.0, 1 if quick else 3, log, workdir)
+    rounds, steps = (3, 1000) if quick else (7, 2000)
+    bare = lockstep_against_bare(rounds, steps, log, workdir)
+    log("  lockstep vs bare round trip done")
     lock = lockstep_throughput(40.0 if quick else 200.0, log, workdir)
-    return {"method": {"added_delay_duration_s": duration, "lockstep_duration_s": 40.0 if quick else 200.0}, "added_delay": added, "lockstep": lock}
+    return {"method": {"added_delay_duration_s": duration, "lockstep_duration_s": 40.0 if quick else 200.0, "lockstep_vs_bare": {"rounds": rounds, "steps": steps}}, "added_delay": added, "added_delay_20hz": added_20, "odometry_freshness": fresh, "lockstep_vs_bare": bare, "lockstep": lock}

@@ -150,6 +150,34 @@ def transport_lines(s: dict[str, Any]) -> list[str]:
         d = a[key]
         rows.append([label, str(d.get("n")), _f(d.get("p50"), "{:.3f}"), _f(d.get("p90"), "{:.3f}"), _f(d.get("p99"), "{:.3f}"), _f(d.get("max"), "{:.2f}")])
     out += _table(["what", "n", "p50", "p90", "p99", "max"], rows)
+    a20 = s.get("added_delay_20hz")
+    if a20:
+        out += ["", f"The same at the old default, 20 Hz odometry ({a20['odometry_received']} odometry messages):", ""]
+        rows = []
+        for key, label in (("command_one_way_added_ms", "command, one way"), ("odometry_one_way_added_ms", "odometry, one way"), ("odometry_plant_publish_lag_ms", "  of which the plant's publish lag"), ("odometry_zenoh_ms", "  of which Zenoh")):
+            d = a20[key]
+            rows.append([label, str(d.get("n")), _f(d.get("p50"), "{:.3f}"), _f(d.get("p90"), "{:.3f}"), _f(d.get("p99"), "{:.3f}"), _f(d.get("max"), "{:.2f}")])
+        out += _table(["what (20 Hz odometry)", "n", "p50", "p90", "p99", "max"], rows)
+    fr = s.get("odometry_freshness")
+    if fr:
+        out += ["", f"Odometry age at a control tick (results `timing.odom_age`) in real-time `run_networked` runs of {fr['duration_s']:g} s, EKF-SNPID on `sinusoid`, no injected delay, {fr['rounds']} round(s) with both rates in shuffled order; CPU = user + system time of both processes (getrusage of the children), medians:", ""]
+        rows = []
+        for rate in ("1000Hz", "20Hz"):
+            v = fr["summary"][rate]
+            rows.append([rate.replace("Hz", " Hz") + (" (default)" if rate == "1000Hz" else ""), _f(v["age_p50_ms"], "{:.2f}"), _f(v["age_p99_ms"], "{:.2f}"), _f(v["age_max_ms"], "{:.1f}"), _f(v["cpu_s"], "{:.1f}"), _f(100 * v["cpu_share_of_a_core"], "{:.0f} %"), ", ".join(v["statuses"])])
+        out += _table(["odometry rate", "age p50 ms", "age p99 ms", "age max ms", "CPU s", "CPU / run time", "status"], rows)
+        out += ["", f"CPU at 1 kHz over 20 Hz, median of the per-round ratios: ×{fr['cpu_ratio_1kHz_over_20Hz']:.2f}."]
+    lb = s.get("lockstep_vs_bare")
+    if lb:
+        out += ["", f"Lockstep against its bound, side by side ({lb['rounds']} rounds of {lb['steps_per_round']} steps and {lb['steps_per_round']} bare round trips, shuffled; medians over rounds):", ""]
+        out += _table(
+            ["what", "per step / round trip, p50 µs", "per s", "× bound"],
+            [
+                ["bare Zenoh query round trip, 150 B each way, reply from the callback (`benchmarks/roundtrip_child.py`): the bound", _f(lb["bare_rtt_p50_us"], "{:.0f}"), _f(lb["bound_per_s"], "{:,.0f}"), "1.00"],
+                ["lockstep: `ControllerNode` (EKF-SNPID) ↔ lockstep plant process, 1 / median tick interval", _f(lb["lockstep_interval_p50_us"], "{:.0f}"), _f(lb["lockstep_per_s"], "{:,.0f}"), f"{lb['ratio_median']:.2f} ({lb['ratio_min']:.2f}-{lb['ratio_max']:.2f})"],
+            ],
+        )
+        out += ["", f"A `getBasePosition`-style query per real-time tick instead of the 1 kHz stream would cost one such round trip per tick before the command could go out (p50 {lb['bare_rtt_p50_us']:.0f} µs here, more under load) and, with an injected odometry delay d, d more: at d ≥ one period the tick could not wait for it, so its data would be a period old again. The stream costs CPU instead (above) and keeps the command on its deadline."]
     lk = s["lockstep"]
     a_ = lk["node_in_this_process"]
     b_ = lk["run_networked"]
@@ -162,6 +190,21 @@ def transport_lines(s: dict[str, Any]) -> list[str]:
             ["  same, 1 / median tick interval", "", _f(a_.get("ticks_per_s_median_interval"), "{:,.0f}")],
             ["`run_networked` (both processes spawned), ticks / controller wall time", str(b_["ticks"]), _f(b_.get("ticks_per_s_controller_wall"), "{:,.0f}")],
             ["`simulate` in process (same scenario)", str(c_["ticks"]), _f(c_["ticks_per_s"], "{:,.0f}")],
+        ],
+    )
+    return out
+
+
+def recording_lines(s: dict[str, Any]) -> list[str]:
+    r, sb = s["realtime"], s["side_by_side"]
+    out = [f"A real-time `run_networked` run of {r['duration_s']:g} s (EKF-SNPID, `sinusoid` stretched, 1 kHz odometry) with `--rrd`, the dashboard as it is: status {r['status']}, {r['ticks']} ticks, {r['bytes'] / 1e6:.2f} MB, **{(r.get('bytes_per_tick') or float('nan')):,.0f} B per tick**, {r.get('chunks')} chunks ({(r.get('rows_per_chunk_mean') or float('nan')):.0f} rows each on average).", ""]
+    out.append(f"Side by side, the {sb['ticks']} ticks of one in-process run stamped as a real-time run would be, written through `Telemetry`:")
+    out.append("")
+    out += _table(
+        ["how", "B/tick", "chunks", "rows/chunk", "× streamed"],
+        [
+            ["streamed (`log_tick`: the file's chunks of 1024 ticks, what a run does now)", _f(sb["streamed"]["bytes_per_tick"], "{:,.0f}"), str(sb["streamed"].get("chunks")), _f(sb["streamed"].get("rows_per_chunk_mean"), "{:.0f}"), "1.00"],
+            ["a chunk per tick (what `rr.log` at 20 Hz amounted to before)", _f(sb["chunk_per_tick"]["bytes_per_tick"], "{:,.0f}"), str(sb["chunk_per_tick"].get("chunks")), _f(sb["chunk_per_tick"].get("rows_per_chunk_mean"), "{:.0f}"), _f(sb["ratio_chunk_per_tick_over_streamed"], "{:.1f}")],
         ],
     )
     return out
@@ -238,6 +281,7 @@ def render(report: dict[str, Any]) -> str:
         ("sim", "2. Simulation throughput", sim_lines),
         ("long", "3. Real-time loop quality", loop_lines),
         ("transport", "4. Transport", transport_lines),
+        ("recording", "4b. Recording size", recording_lines),
         ("long", "5. Memory", memory_lines),
         ("whatif", "6. What-if: measured gains of possible changes", whatif_lines),
         ("flood", "7. Flood", flood_lines),

@@ -43,7 +43,7 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
 from benchmarks.common import machine  # noqa: E402
 from benchmarks.report import render  # noqa: E402
 
-SECTIONS = ("step", "sim", "whatif", "transport", "long", "flood")
+SECTIONS = ("step", "sim", "whatif", "transport", "recording", "long", "flood")
 DEFAULT_OUT = Path(__file__).resolve().parent / "results"
 
 
@@ -95,6 +95,22 @@ def _targets(sections: dict[str, Any]) -> list[dict[str, Any]]:
                 "measured": f"controller {c.get('slope_kib_per_min', float('nan')):.0f} KiB/min ({c.get('slope_bytes_per_tick', float('nan')):.0f} B/tick), plant {p.get('slope_kib_per_min', float('nan')):.0f} KiB/min",
                 "met": None,
             })
+    tr = sections.get("transport", {})
+    lb = tr.get("lockstep_vs_bare")
+    if lb:
+        out.append({"what": "lockstep ticks/s over the bound of a bare Zenoh query round trip (~150 B, two Python processes), side by side", "target": "≥ 75 %", "measured": f"{lb['lockstep_per_s']:,.0f} vs {lb['bound_per_s']:,.0f} /s: {100 * lb['ratio_median']:.0f} % (rounds {100 * lb['ratio_min']:.0f}-{100 * lb['ratio_max']:.0f} %)", "met": lb["ratio_median"] >= 0.75})
+    ad = tr.get("added_delay")
+    if ad:
+        lag, c1, o1 = ad["odometry_plant_publish_lag_ms"], ad["command_one_way_added_ms"], ad["odometry_one_way_added_ms"]
+        out.append({"what": "odometry publish lag after sampling, p99; transport over the injected delay, p99 one way (command / odometry)", "target": "≤ 0.5 ms; ≤ 1 ms (idle machine)", "measured": f"{lag.get('p99', float('nan')):.2f} ms; {c1.get('p99', float('nan')):.2f} / {o1.get('p99', float('nan')):.2f} ms", "met": None})
+    fr = tr.get("odometry_freshness")
+    if fr:
+        a, b = fr["summary"]["1000Hz"], fr["summary"]["20Hz"]
+        out.append({"what": "real-time odometry age at a tick, p50 (results timing.odom_age), default 1 kHz vs the old 20 Hz", "target": "≤ 1 ms plus transport", "measured": f"{a['age_p50_ms']:.2f} ms vs {b['age_p50_ms']:.1f} ms; CPU of both processes ×{fr['cpu_ratio_1kHz_over_20Hz']:.2f}", "met": a["age_p50_ms"] <= 1.0 + 1.0})
+    rc = sections.get("recording", {})
+    if "realtime" in rc:
+        r = rc["realtime"]
+        out.append({"what": f"recording size of a {r['duration_s'] / 60:g}-minute real-time run (the dashboard as it is)", "target": "≤ 1.5 KB per tick", "measured": f"{(r.get('bytes_per_tick') or float('nan')):,.0f} B/tick ({r['bytes'] / 1e6:.1f} MB, {r['ticks']} ticks, {r.get('chunks')} chunks); a chunk per tick ×{rc['side_by_side']['ratio_chunk_per_tick_over_streamed']:.1f}", "met": (r.get("bytes_per_tick") or 1e9) <= 1500})
     fl = sections.get("flood", {})
     if "rates" in fl:
         best = fl.get("largest_on_time_per_s")
@@ -155,6 +171,10 @@ def main(argv: list[str] | None = None) -> int:
                 from benchmarks import bench_transport
 
                 res = bench_transport.run(ns.quick, log, work)
+            elif name == "recording":
+                from benchmarks import bench_recording
+
+                res = bench_recording.run(ns.quick, log, work)
             elif name == "flood":
                 from benchmarks import bench_flood
 

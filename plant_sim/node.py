@@ -15,8 +15,10 @@ Zenoh I/O (keys from ``snpid.protocol.keys``, robot id ``--robot``, plant id ``-
   ``snpid/<robot>/sim/step`` (a ``step`` request -> ``step_reply``). Reset and step act only on
   a query for their exact key with no selector parameters: a wildcard (``snpid/**``,
   ``.../base/*``, what a browser sends) is ignored, parameters get an error reply; both counted
-  (``node.selector_refused``). Their callbacks only enqueue the query (bounded); the main
-  thread replies;
+  (``node.selector_refused``). The status and reset callbacks only enqueue the query
+  (bounded) and the main thread replies; a step is answered on the Zenoh thread that
+  delivered it, under the model's lock (a hand-over to the main thread was one thread wake-up
+  more per step: lockstep ran at half the bare query round trip's rate);
 * watches the controllers' tokens ``snpid/<robot>/alive/controller/*`` (who may command, who
   is in charge: ``YoubotPlant.controller_token``);
 * the liveliness token ``snpid/<robot>/alive/plant/<id>`` is declared last, so a client that
@@ -94,6 +96,10 @@ class PlantNode:
         self._tokens: collections.deque[tuple[int, bool, str]] = collections.deque(maxlen=INBOX["token"])
         self._queries: collections.deque[tuple[str, Any]] = collections.deque(maxlen=INBOX["query"])
         self._rx_lock = threading.Lock()  # the counters below are written by Zenoh's threads
+        # Lockstep: a step is answered on the Zenoh thread that delivered it (no hand-over to the
+        # main thread: one thread wake-up less per step, the largest cost of a step on two
+        # shared cores); the model is shared with the main thread's inboxes under this lock.
+        self._model_lock = threading.RLock()
         self._rx_rejected: collections.Counter[str] = collections.Counter()
         self.inbox_dropped: collections.Counter[str] = collections.Counter()
         self._badlog = RateLimitedLog(log)
@@ -145,6 +151,13 @@ class PlantNode:
                 self.counters["token_bad_key"] += 1
             return
         self._put(self._tokens, "token", (session, str(sample.kind).endswith("PUT"), key))
+
+    def _on_step(self, query: Any) -> None:
+        """A ``sim/step`` query, answered here on Zenoh's thread (lockstep: nothing else runs the model but the main thread's inboxes)."""
+        with self._model_lock:
+            while self._tokens:  # who holds a token is judged first, as the main loop does
+                self._handle_token(*self._tokens.popleft())
+            self._handle_query(_STEP, query)
 
     def _queue_query(self, kind: str):
         def callback(query: Any) -> None:
@@ -234,7 +247,7 @@ class PlantNode:
             _drop(query)
 
     def _reply(self, query: Any, key: str, payload: bytes) -> None:
-        self._answer(query, lambda: query.reply(key, payload), f"a reply on {key}")
+        self._answer(query, lambda: query.reply(key, payload, express=True), f"a reply on {key}")
 
     def _reply_err(self, query: Any, text: str) -> None:
         self._answer(query, lambda: query.reply_err(text.encode()), "an error reply")
@@ -302,10 +315,11 @@ class PlantNode:
     def _drain(self) -> bool:
         """One cycle's share of the inboxes: tokens first (a command is judged by who holds one),
         then commands, then queries, each up to its budget. True if something is left."""
-        self._take_rejected()
-        for inbox, kind, handle in ((self._tokens, "token", self._handle_token), (self._cmds, "wheel_cmd", self._handle_cmd), (self._queries, "query", self._handle_query)):
-            for _ in range(min(len(inbox), BUDGET[kind])):
-                handle(*inbox.popleft())
+        with self._model_lock:
+            self._take_rejected()
+            for inbox, kind, handle in ((self._tokens, "token", self._handle_token), (self._cmds, "wheel_cmd", self._handle_cmd), (self._queries, "query", self._handle_query)):
+                for _ in range(min(len(inbox), BUDGET[kind])):
+                    handle(*inbox.popleft())
         if self._lockstep and self.counters.get("ignored_cmd") and not self._ignored_logged:
             self._ignored_logged = True
             log.warning("lockstep mode: ignoring wheel commands on %s (send them in %s steps)", self.keys.wheel_cmd, self.keys.step)
@@ -360,7 +374,7 @@ class PlantNode:
             declared.append(session.declare_queryable(keys.reset, self._queue_query(_RESET)))
             declared.append(session.liveliness().declare_subscriber(keys.alive_controllers, self._on_controller_token, history=True))
             if self.options.mode == "lockstep":
-                declared.append(session.declare_queryable(keys.step, self._queue_query(_STEP)))
+                declared.append(session.declare_queryable(keys.step, self._on_step))
             token = session.liveliness().declare_token(keys.alive_plant(self.plant_id))
             declared.append(token)
             self.endpoint = self._bound_endpoint(session)
@@ -412,7 +426,8 @@ class PlantNode:
 
     def final_status(self) -> dict[str, Any]:
         """The status with the raw applied delays of both directions (s), for ``status_out``."""
-        st = self._status(publish=False)
+        with self._model_lock:
+            st = self._status(publish=False)
         st["stop_reason"] = self.stop_reason
         st["delays"] = {"cmd": list(self.plant.cmd_queue.delays), "odom": list(self.plant.odom_queue.delays)}
         return st
