@@ -229,7 +229,10 @@ class ControllerNode:
     def _drive(self, loop: ControlLoop, link: ZenohLink, scenario: Scenario) -> dict[str, Any]:
         """The run itself: the driver on the mode's schedule; returns the schedule's timing report."""
         realtime = self.options.mode == "realtime"
-        if realtime:
+        gc_was_enabled = gc.isenabled()
+        if realtime:  # no collector pause inside a tick: collect now, before the schedule starts, then only in the slack
+            gc.collect()  # (after the start, it made the first ticks late: 0.25-0.5 s with both cores busy)
+            gc.disable()
             sched = DeadlineScheduler(scenario.period, start=time.monotonic() + scenario.period)
             loop.reset(t_start=sched.start)
             schedule: Any = sched.run(scenario.steps)
@@ -247,10 +250,6 @@ class ControllerNode:
             if realtime and record.step % 20 == 0 and sched.time_left() > 0.005:
                 gc.collect(0)  # young generation only, in the slack after a tick
 
-        gc_was_enabled = gc.isenabled()
-        if realtime:  # no collector pause inside a tick: collect now, then only in the slack
-            gc.collect()
-            gc.disable()
         try:
             drive(loop, link, schedule, on_tick=on_tick, should_stop=self.stop.is_set)
         finally:

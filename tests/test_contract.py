@@ -74,7 +74,9 @@ def test_1_a_controller_told_its_plant_drives_no_other(procs, clients, free_port
 
 # ----------------------------------------------------------------------------- 2. one controller in charge
 def test_2_a_second_controller_fails_saying_who_is_in_charge_and_a_forged_seq_locks_nobody_out(procs, clients, free_port, tmp_path) -> None:
-    procs.start("plant", plant_cmd(free_port))
+    # a 1 s watchdog: the first controller stays in charge through the stalls of a busy machine
+    # (starved past the watchdog it would rightly be replaced: the next test)
+    procs.start("plant", plant_cmd(free_port, "--watchdog", "1s"))
     first = procs.start("first", controller_cmd(free_port, "--duration", "60", "--out", str(tmp_path / "first.json")))
     client = clients(free_port)
     st = status_when(client, lambda s: s["counters"]["applied"] >= 10, "the first controller in charge", procs)

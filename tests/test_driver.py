@@ -97,7 +97,7 @@ def test_lockstep_link_is_the_old_schedule_step_for_step() -> None:
 
 def test_in_process_link_gives_receive_time_equal_to_delivery_and_the_true_pose_at_each_tick() -> None:
     copts = ControllerOptions(scenario="sinusoid", controller="pid", duration=1.0)
-    popts = plant_options_for(copts, PlantOptions(cmd_latency=LatencyModel(delay=0.03), odom_latency=LatencyModel(delay=0.02)))
+    popts = plant_options_for(copts, PlantOptions(cmd_latency=LatencyModel(delay=0.03), odom_latency=LatencyModel(delay=0.02)), in_process=True)
     loop, scenario = build_loop(copts)
     poses = []
     model = build_plant(popts)

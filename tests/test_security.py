@@ -74,7 +74,10 @@ def test_default_processes_listen_on_loopback_only_and_never_scout(procs, client
         seen[name] = sorted({(c.status, c.laddr.port) for c in conns if c.status == psutil.CONN_LISTEN})
     assert seen["plant"] == [(psutil.CONN_LISTEN, port)], seen
     assert seen["controller"] == [(psutil.CONN_LISTEN, listen)], seen
-    assert ctrl.wait(HANG) == 0, ctrl.stderr()
+    # the run itself is not this test's subject (its commands were applied above): on a busy
+    # machine a 3 s run may end `failed` by the loop's verdict (deadlines missed), never otherwise
+    code = ctrl.wait(HANG)
+    assert code == 0 or (code == 1 and "run failed: the loop was open" in ctrl.stderr()), ctrl.stderr()
 
 
 # ----------------------------------------------------------------------------- TLS + access control
