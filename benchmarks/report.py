@@ -135,29 +135,26 @@ def loop_lines(s: dict[str, Any]) -> list[str]:
     return out
 
 
+def _delay_table(a: dict[str, Any], keys: tuple[tuple[str, str], ...], head: str) -> list[str]:
+    rows = [[label, str(a[key].get("n")), _f(a[key].get("p50"), "{:.3f}"), _f(a[key].get("p90"), "{:.3f}"), _f(a[key].get("p99"), "{:.3f}"), _f(a[key].get("max"), "{:.2f}")] for key, label in keys]
+    return _table([head, "n", "p50", "p90", "p99", "max"], rows)
+
+
 def transport_lines(s: dict[str, Any]) -> list[str]:
     a = s["added_delay"]
-    out = [f"Plant process in real time with {a['injected_ms_each_way']:g} ms injected each way; {a['commands_sent']} commands at 20 Hz, {a['commands_acknowledged']} acknowledged, {a['odometry_received']} odometry messages. Milliseconds over the injected delay.", ""]
-    rows = []
-    for key, label in (
+    rate = a.get("odom_rate_hz")
+    out = [f"Plant process in real time with {a['injected_ms_each_way']:g} ms injected each way{'' if rate is None else f' and {rate:g} Hz odometry (the default)'}; {a['commands_sent']} commands at 20 Hz, {a['commands_acknowledged']} acknowledged, {a['odometry_received']} odometry messages. Milliseconds over the injected delay.", ""]
+    keys = (
         ("command_one_way_added_ms", "command, one way (applied − sent − d)"),
         ("odometry_one_way_added_ms", "odometry, one way (received − sampled − d)"),
         ("odometry_plant_publish_lag_ms", "  of which the plant's publish lag"),
         ("odometry_zenoh_ms", "  of which Zenoh (received − published)"),
-        ("round_trip_added_ms", "round trip (command → acknowledging odometry, − 2d − sampling wait)"),
-        ("status_query_rtt_ms", "reference: `status` query round trip (no injected delay)"),
-    ):
-        d = a[key]
-        rows.append([label, str(d.get("n")), _f(d.get("p50"), "{:.3f}"), _f(d.get("p90"), "{:.3f}"), _f(d.get("p99"), "{:.3f}"), _f(d.get("max"), "{:.2f}")])
-    out += _table(["what", "n", "p50", "p90", "p99", "max"], rows)
+    )
+    out += _delay_table(a, keys + (("round_trip_added_ms", "round trip (command → acknowledging odometry, − 2d − sampling wait)"), ("status_query_rtt_ms", "reference: `status` query round trip (no injected delay)")), "what")
     a20 = s.get("added_delay_20hz")
     if a20:
         out += ["", f"The same at the old default, 20 Hz odometry ({a20['odometry_received']} odometry messages):", ""]
-        rows = []
-        for key, label in (("command_one_way_added_ms", "command, one way"), ("odometry_one_way_added_ms", "odometry, one way"), ("odometry_plant_publish_lag_ms", "  of which the plant's publish lag"), ("odometry_zenoh_ms", "  of which Zenoh")):
-            d = a20[key]
-            rows.append([label, str(d.get("n")), _f(d.get("p50"), "{:.3f}"), _f(d.get("p90"), "{:.3f}"), _f(d.get("p99"), "{:.3f}"), _f(d.get("max"), "{:.2f}")])
-        out += _table(["what (20 Hz odometry)", "n", "p50", "p90", "p99", "max"], rows)
+        out += _delay_table(a20, keys, "what (20 Hz odometry)")
     fr = s.get("odometry_freshness")
     if fr:
         out += ["", f"Odometry age at a control tick (results `timing.odom_age`) in real-time `run_networked` runs of {fr['duration_s']:g} s, EKF-SNPID on `sinusoid`, no injected delay, {fr['rounds']} round(s) with both rates in shuffled order; CPU = user + system time of both processes (getrusage of the children), medians:", ""]

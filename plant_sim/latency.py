@@ -49,6 +49,8 @@ import re
 from dataclasses import asdict, dataclass, replace
 from typing import Any, Generic, TypeVar
 
+import numpy as np
+
 from snpid.protocol.stats import distribution
 
 T = TypeVar("T")
@@ -276,8 +278,18 @@ class DeliveryQueue(Generic[T]):
             "pending": len(self._heap),
             # sorted: the summary of what was applied, whatever order it was delivered in (the batch
             # engine computes the same delays per message and must report the same bits)
-            "delay": {"count": len(self.delays), **distribution(sorted(self.delays))},  # count: version 1's name of n
+            "delay": {"count": len(self.delays), **distribution(_sorted(self.delays))},  # count: version 1's name of n
         }
+
+
+def _sorted(delays: Any) -> Any:
+    """The delays sorted: as a numpy array for the plant's ``array('d')`` (the same values, so
+    the same summary to the bit, without a Python float per delay: at the default 1 kHz odometry
+    a 10-minute run holds 600,000, and ``sorted()`` plus the summary of the list took 2 s, so a
+    status query stopped the odometry and outlasted the controller's 1 s timeout), else ``sorted``."""
+    if isinstance(delays, array):
+        return np.sort(np.array(delays, dtype=np.float64))
+    return sorted(delays)
 
 
 # ----------------------------------------------------------------------------- parsing
