@@ -93,7 +93,7 @@ class PlantNode:
         self._lockstep = options.mode == "lockstep"
         # bounded inboxes, filled by Zenoh's threads, emptied by the main thread
         self._cmds: collections.deque[tuple[msg.WheelCommand, float]] = collections.deque(maxlen=INBOX["wheel_cmd"])
-        self._tokens: collections.deque[tuple[int, bool, str]] = collections.deque(maxlen=INBOX["token"])
+        self._tokens: collections.deque[tuple[int, bool, str, float]] = collections.deque(maxlen=INBOX["token"])
         self._queries: collections.deque[tuple[str, Any]] = collections.deque(maxlen=INBOX["query"])
         self._rx_lock = threading.Lock()  # the counters below are written by Zenoh's threads
         # Lockstep: a step is answered on the Zenoh thread that delivered it (no hand-over to the
@@ -144,13 +144,14 @@ class PlantNode:
         self._put(self._cmds, "wheel_cmd", (cmd, t_rx))
 
     def _on_controller_token(self, sample: Any) -> None:
+        t_rx = time.monotonic()
         key = str(sample.key_expr)
         session = id_of_key(key)
         if session is None:  # not .../alive/controller/<16 hex>: nobody this plant can know
             with self._rx_lock:
                 self.counters["token_bad_key"] += 1
             return
-        self._put(self._tokens, "token", (session, str(sample.kind).endswith("PUT"), key))
+        self._put(self._tokens, "token", (session, str(sample.kind).endswith("PUT"), key, t_rx))
 
     def _on_step(self, query: Any) -> None:
         """A ``sim/step`` query, answered here on Zenoh's thread (lockstep: nothing else runs the model but the main thread's inboxes)."""
@@ -198,7 +199,7 @@ class PlantNode:
         elif c["no_token"] != refused[1]:
             self._badlog("wheel_cmd:no_token", f"refused a command of session {id_text(cmd.session)}: it holds no liveliness token {self.keys.alive_controller(cmd.session)}")
 
-    def _handle_token(self, session: int, alive: bool, key: str) -> None:
+    def _handle_token(self, session: int, alive: bool, key: str, t_rx: float = 0.0) -> None:
         """A controller session's token appeared or went; in real time, what was due before happens first."""
         if self.options.mode == "realtime":
             self._advance(time.monotonic())
@@ -313,13 +314,24 @@ class PlantNode:
             self._reply(query, self.keys.step, msg.encode(reply))
 
     def _drain(self) -> bool:
-        """One cycle's share of the inboxes: tokens first (a command is judged by who holds one),
-        then commands, then queries, each up to its budget. True if something is left."""
+        """One cycle's share of the inboxes, each up to its budget: tokens and commands in the
+        order they arrived (a command is judged by who held a token when it came: a controller's
+        last command, sent before its token went, is still its own), then queries. True if
+        something is left."""
         with self._model_lock:
             self._take_rejected()
-            for inbox, kind, handle in ((self._tokens, "token", self._handle_token), (self._cmds, "wheel_cmd", self._handle_cmd), (self._queries, "query", self._handle_query)):
-                for _ in range(min(len(inbox), BUDGET[kind])):
-                    handle(*inbox.popleft())
+            tokens = [self._tokens.popleft() for _ in range(min(len(self._tokens), BUDGET["token"]))]
+            cmds = [self._cmds.popleft() for _ in range(min(len(self._cmds), BUDGET["wheel_cmd"]))]
+            i = 0
+            for cmd, t_rx in cmds:
+                while i < len(tokens) and tokens[i][3] <= t_rx:
+                    self._handle_token(*tokens[i])
+                    i += 1
+                self._handle_cmd(cmd, t_rx)
+            for token in tokens[i:]:
+                self._handle_token(*token)
+            for _ in range(min(len(self._queries), BUDGET["query"])):
+                self._handle_query(*self._queries.popleft())
         if self._lockstep and self.counters.get("ignored_cmd") and not self._ignored_logged:
             self._ignored_logged = True
             log.warning("lockstep mode: ignoring wheel commands on %s (send them in %s steps)", self.keys.wheel_cmd, self.keys.step)
