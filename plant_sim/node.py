@@ -15,8 +15,10 @@ Zenoh I/O (keys from ``snpid.protocol.keys``, robot id ``--robot``, plant id ``-
   ``snpid/<robot>/sim/step`` (a ``step`` request -> ``step_reply``). Reset and step act only on
   a query for their exact key with no selector parameters: a wildcard (``snpid/**``,
   ``.../base/*``, what a browser sends) is ignored, parameters get an error reply; both counted
-  (``node.selector_refused``). Their callbacks only enqueue the query (bounded); the main
-  thread replies;
+  (``node.selector_refused``). The status and reset callbacks only enqueue the query
+  (bounded) and the main thread replies; a step is answered on the Zenoh thread that
+  delivered it, under the model's lock (a hand-over to the main thread was one thread wake-up
+  more per step: lockstep ran at half the bare query round trip's rate);
 * watches the controllers' tokens ``snpid/<robot>/alive/controller/*`` (who may command, who
   is in charge: ``YoubotPlant.controller_token``);
 * the liveliness token ``snpid/<robot>/alive/plant/<id>`` is declared last, so a client that
@@ -48,7 +50,6 @@ SIGINT/SIGTERM (or ``stop_event``) stop it cleanly: tokens and declarations are 
 from __future__ import annotations
 
 import collections
-import dataclasses
 import json
 import logging
 import os
@@ -96,9 +97,13 @@ class PlantNode:
         self._lockstep = options.mode == "lockstep"
         # bounded inboxes, filled by Zenoh's threads, emptied by the main thread
         self._cmds: collections.deque[tuple[msg.WheelCommand, float]] = collections.deque(maxlen=INBOX["wheel_cmd"])
-        self._tokens: collections.deque[tuple[int, bool, str]] = collections.deque(maxlen=INBOX["token"])
+        self._tokens: collections.deque[tuple[int, bool, str, float]] = collections.deque(maxlen=INBOX["token"])
         self._queries: collections.deque[tuple[str, Any]] = collections.deque(maxlen=INBOX["query"])
         self._rx_lock = threading.Lock()  # the counters below are written by Zenoh's threads
+        # Lockstep: a step is answered on the Zenoh thread that delivered it (no hand-over to the
+        # main thread: one thread wake-up less per step, the largest cost of a step on two
+        # shared cores); the model is shared with the main thread's inboxes under this lock.
+        self._model_lock = threading.RLock()
         self._rx_rejected: collections.Counter[str] = collections.Counter()
         self.inbox_dropped: collections.Counter[str] = collections.Counter()
         self._badlog = RateLimitedLog(log)
@@ -144,13 +149,21 @@ class PlantNode:
         self._put(self._cmds, "wheel_cmd", (cmd, t_rx))
 
     def _on_controller_token(self, sample: Any) -> None:
+        t_rx = time.monotonic()
         key = str(sample.key_expr)
         session = id_of_key(key)
         if session is None:  # not .../alive/controller/<16 hex>: nobody this plant can know
             with self._rx_lock:
                 self.counters["token_bad_key"] += 1
             return
-        self._put(self._tokens, "token", (session, str(sample.kind).endswith("PUT"), key))
+        self._put(self._tokens, "token", (session, str(sample.kind).endswith("PUT"), key, t_rx))
+
+    def _on_step(self, query: Any) -> None:
+        """A ``sim/step`` query, answered here on Zenoh's thread (lockstep: nothing else runs the model but the main thread's inboxes)."""
+        with self._model_lock:
+            while self._tokens:  # who holds a token is judged first, as the main loop does
+                self._handle_token(*self._tokens.popleft())
+            self._handle_query(_STEP, query)
 
     def _queue_query(self, kind: str):
         def callback(query: Any) -> None:
@@ -191,7 +204,7 @@ class PlantNode:
         elif c["no_token"] != refused[1]:
             self._badlog("wheel_cmd:no_token", f"refused a command of session {id_text(cmd.session)}: it holds no liveliness token {self.keys.alive_controller(cmd.session)}")
 
-    def _handle_token(self, session: int, alive: bool, key: str) -> None:
+    def _handle_token(self, session: int, alive: bool, key: str, t_rx: float = 0.0) -> None:
         """A controller session's token appeared or went; in real time, what was due before happens first."""
         if self.options.mode == "realtime":
             self._advance(time.monotonic())
@@ -240,7 +253,7 @@ class PlantNode:
             _drop(query)
 
     def _reply(self, query: Any, key: str, payload: bytes) -> None:
-        self._answer(query, lambda: query.reply(key, payload, encoding=self._encoding), f"a reply on {key}")
+        self._answer(query, lambda: query.reply(key, payload, encoding=self._encoding, express=True), f"a reply on {key}")
 
     def _reply_err(self, query: Any, text: str) -> None:
         self._answer(query, lambda: query.reply_err(text.encode(), encoding=self._error_encoding), "an error reply")
@@ -308,58 +321,81 @@ class PlantNode:
             self._reply(query, self.keys.step, msg.encode(reply))
 
     def _drain(self) -> bool:
-        """One cycle's share of the inboxes: tokens first (a command is judged by who holds one),
-        then commands, then queries, each up to its budget. True if something is left."""
-        self._take_rejected()
-        for inbox, kind, handle in ((self._tokens, "token", self._handle_token), (self._cmds, "wheel_cmd", self._handle_cmd), (self._queries, "query", self._handle_query)):
-            for _ in range(min(len(inbox), BUDGET[kind])):
-                handle(*inbox.popleft())
+        """One cycle's share of the inboxes, each up to its budget: tokens and commands in the
+        order they arrived (a command is judged by who held a token when it came: a controller's
+        last command, sent before its token went, is still its own), then queries. True if
+        something is left."""
+        with self._model_lock:
+            self._take_rejected()
+            tokens = [self._tokens.popleft() for _ in range(min(len(self._tokens), BUDGET["token"]))]
+            cmds = [self._cmds.popleft() for _ in range(min(len(self._cmds), BUDGET["wheel_cmd"]))]
+            i = 0
+            for cmd, t_rx in cmds:
+                while i < len(tokens) and tokens[i][3] <= t_rx:
+                    self._handle_token(*tokens[i])
+                    i += 1
+                self._handle_cmd(cmd, t_rx)
+            for token in tokens[i:]:
+                self._handle_token(*token)
+            for _ in range(min(len(self._queries), BUDGET["query"])):
+                self._handle_query(*self._queries.popleft())
         if self._lockstep and self.counters.get("ignored_cmd") and not self._ignored_logged:
             self._ignored_logged = True
             log.warning("lockstep mode: ignoring wheel commands on %s (send them in %s steps)", self.keys.wheel_cmd, self.keys.step)
         return bool(self._tokens or self._cmds or self._queries)
 
+    def _due_before_commands(self) -> float:
+        """Now, or the receive time of the oldest command waiting (the model must not pass it:
+        a command acts at its receive time + the injected delay, exactly)."""
+        now = time.monotonic()
+        try:
+            return min(now, self._cmds[0][1])
+        except IndexError:
+            return now
+
     def _advance(self, now: float) -> None:
         self.plant.advance(now)
-        for o in self.plant.pop_odometry(now):
-            o = dataclasses.replace(o, sent=time.monotonic())
-            self._publisher.put(msg.encode(o))
+        put, encode, clock = self._publisher.put, msg.encode, time.monotonic
+        for o in self.plant.pop_odometry(now, clock):
+            put(encode(o))
             self.counters["odom_published"] += 1
 
     def _wait(self, deadline: float | None) -> None:
-        """Sleep until ``deadline`` (monotonic) or a wake-up: Event wait to ~1 ms before, then spin."""
+        """Sleep until ``deadline`` (monotonic) or a wake-up, whichever comes first.
+
+        No spinning: at the default 1 kHz odometry the next event is always under a millisecond
+        away, and spinning to it would hold a core. The process's timer slack is 1 µs
+        (:func:`fine_timer_slack`), so a wait wakes ~30 µs late rather than ~80 µs.
+        """
         cap = 0.1 if self.stop_event is not None else 1.0
-        while not self._wake.is_set():
-            if self._stopping():
-                return
-            if deadline is None:
-                self._wake.wait(cap)
-                continue
-            remaining = deadline - time.monotonic()
-            if remaining <= 0.0:
-                return
-            if remaining > 0.0015:
-                self._wake.wait(min(cap, remaining - 0.001))
-            else:
-                time.sleep(0)
+        if self._stopping():
+            return
+        if deadline is None:
+            self._wake.wait(cap)
+            return
+        remaining = deadline - time.monotonic()
+        if remaining > 0.0:
+            self._wake.wait(min(cap, remaining))
 
     def serve(self, session: Any) -> None:
         """Declare everything, run the loop until stopped, undeclare."""
-        import zenoh
+        import zenoh  # the plant's shell imports Zenoh only once it runs (tests/test_layers.py)
 
         keys = self.keys
         declared: list[Any] = []
         self._encoding = zenoh.Encoding(msg.ENCODING)  # on every put and reply (docs/wire.md)
         self._error_encoding = zenoh.Encoding(msg.ERROR_ENCODING)
         try:
-            self._publisher = session.declare_publisher(keys.odometry, encoding=self._encoding)
+            # express: each sample leaves at once instead of waiting to be batched with the next
+            # (1 kHz: the newest sample is what a controller needs); DROP as every stream here
+            self._publisher = session.declare_publisher(keys.odometry, encoding=self._encoding, congestion_control=zenoh.CongestionControl.DROP, express=True)
             declared.append(self._publisher)
             declared.append(session.declare_subscriber(keys.wheel_cmd, self._on_cmd))
             declared.append(session.declare_queryable(keys.status, self._queue_query(_STATUS)))
             declared.append(session.declare_queryable(keys.reset, self._queue_query(_RESET)))
             declared.append(session.liveliness().declare_subscriber(keys.alive_controllers, self._on_controller_token, history=True))
             if self.options.mode == "lockstep":
-                declared.append(session.declare_queryable(keys.step, self._queue_query(_STEP)))
+                declared.append(session.declare_queryable(keys.step, self._on_step))
             token = session.liveliness().declare_token(keys.alive_plant(self.plant_id))
             declared.append(token)
             self.endpoint = self._bound_endpoint(session)
@@ -374,6 +410,11 @@ class PlantNode:
                 write_endpoint(self.options.endpoint_out, {"plant": id_text(self.plant_id), "endpoint": self.endpoint, "robot": self.options.robot, "pid": os.getpid()})
             while not self._stopping():
                 self._wake.clear()
+                if realtime:  # what is due goes out before the inboxes are read (no publish lag behind a query)
+                    self._advance(self._due_before_commands())
+                    if not (self._cmds or self._tokens or self._queries or self._rx_rejected):
+                        self._wait(self.plant.next_event_time())
+                        continue
                 more = self._drain()
                 if realtime:
                     self._advance(time.monotonic())
@@ -406,10 +447,29 @@ class PlantNode:
 
     def final_status(self) -> dict[str, Any]:
         """The status with the raw applied delays of both directions (s), for ``status_out``."""
-        st = self._status(publish=False)
+        with self._model_lock:
+            st = self._status(publish=False)
         st["stop_reason"] = self.stop_reason
         st["delays"] = {"cmd": list(self.plant.cmd_queue.delays), "odom": list(self.plant.odom_queue.delays)}
         return st
+
+
+def fine_timer_slack() -> bool:
+    """Set this process's timer slack to 1 ns (Linux ``prctl(PR_SET_TIMERSLACK)``); True if set.
+
+    The default 50 µs slack lets the kernel wake a sleeping thread up to 50 µs after its timeout
+    to group wake-ups; the plant publishes odometry on such wake-ups (1 kHz), and every
+    microsecond of slack is publish lag. Measured here: a 1 ms ``Event.wait`` wakes p50 81 µs
+    late with the default slack, 28 µs with 1 ns. Elsewhere (not Linux) it does nothing.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True).prctl(29, 1, 0, 0, 0) == 0  # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        return False
 
 
 def _drop(query: Any) -> None:
@@ -451,6 +511,7 @@ def run_plant(options: PlantOptions, stop_event: threading.Event | None = None) 
     previous: dict[int, Any] = {}
     if threading.current_thread() is threading.main_thread():  # this process is the plant's
         sys.setswitchinterval(SWITCH_INTERVAL)  # the odometry's thread gets the GIL back soon from the callbacks
+        fine_timer_slack()
 
         def on_signal(signum: int, _frame: Any) -> None:
             node.request_stop(f"{signal.Signals(signum).name} received")

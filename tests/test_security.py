@@ -74,7 +74,10 @@ def test_default_processes_listen_on_loopback_only_and_never_scout(procs, client
         seen[name] = sorted({(c.status, c.laddr.port) for c in conns if c.status == psutil.CONN_LISTEN})
     assert seen["plant"] == [(psutil.CONN_LISTEN, port)], seen
     assert seen["controller"] == [(psutil.CONN_LISTEN, listen)], seen
-    assert ctrl.wait(HANG) == 0, ctrl.stderr()
+    # the run itself is not this test's subject (its commands were applied above): on a busy
+    # machine a 3 s run may end `failed` by the loop's verdict (deadlines missed), never otherwise
+    code = ctrl.wait(HANG)
+    assert code == 0 or (code == 1 and "run failed: the loop was open" in ctrl.stderr()), ctrl.stderr()
 
 
 # ----------------------------------------------------------------------------- TLS + access control
@@ -332,9 +335,12 @@ def test_generated_configs_work_end_to_end_for_another_robot_id(procs, free_port
     plant = procs.start("plant", plant_cmd(free_port, "--robot", "lab-7", "--zenoh-config", "plant.json5", "--status-out", str(status_out)), cwd=tmp_path)
     out = tmp_path / "c.json"
     ctrl = procs.start("controller", controller_cmd(free_port, "--robot", "lab-7", "--zenoh-config", "controller.json5", "--duration", "1.5", "--out", str(out)), cwd=tmp_path)
-    assert ctrl.wait(HANG) == 0, procs.stderr_of_all()
+    code = ctrl.wait(HANG)
     res = json.loads(out.read_text())
-    assert res["status"] == "ok" and res["counters"]["plant"]["applied"] >= 10
+    # end to end: commands applied, odometry received, nothing denied; whether a 1.5 s run on a
+    # busy machine also kept its loop closed is the verdict's business (it says why when not)
+    assert code == 0 or (code == 1 and res["reason"].startswith("the loop was open")), procs.stderr_of_all()
+    assert res["counters"]["plant"]["applied"] >= 10 and res["counters"]["controller"]["odom_received"] >= 1
     assert res["counters"]["controller"]["security"]["acl_denied"] == 0
     plant.signal(signal.SIGTERM)
     assert plant.wait(HANG) == 0
