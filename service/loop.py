@@ -76,6 +76,11 @@ class LoopConfig:
     record_states : bool
         Put each controller's ``state()`` into the tick records (telemetry wants
         them); without a consumer the node turns this off, saving ~4 us a tick.
+    sample_per_tick : bool
+        Keep one tracking sample a tick (the newest odometry it received) instead of one
+        per odometry message. Real time sets it: its odometry streams at 1 kHz, and the
+        metrics then have the density of lockstep's (one sample a control period) and the
+        results ~50x less to keep. Lockstep and in process keep every sample (False).
     """
 
     period: float = 0.05
@@ -84,6 +89,7 @@ class LoopConfig:
     predictor: bool = False
     predict_delay: float | None = None
     record_states: bool = True
+    sample_per_tick: bool = False
 
     def __post_init__(self) -> None:
         if not (self.period > 0 and math.isfinite(self.period)):
@@ -179,6 +185,8 @@ class ControlLoop:
         """
         cmd_latency = None
         transport = None
+        per_tick = self.config.sample_per_tick
+        newest = None
         for i, odom in enumerate(odometry):
             self.counters["odom_received"] += 1
             last = self.last_odom
@@ -189,12 +197,18 @@ class ControlLoop:
             if received is not None:
                 transport = received[i] - odom.sent
                 self.odom_transport.buf.append(transport)
-            self.sample_t.buf.append(odom.sampled - self.t_start)
-            self.sample_pose.buf.extend(odom.pose)
+            if per_tick:
+                newest = odom
+            else:
+                self.sample_t.buf.append(odom.sampled - self.t_start)
+                self.sample_pose.buf.extend(odom.pose)
             if odom.cmd_seq > self._last_acked and odom.cmd_applied is not None and odom.cmd_sent is not None:
                 self._last_acked = odom.cmd_seq
                 cmd_latency = odom.cmd_applied - odom.cmd_sent
                 self.cmd_latencies.buf.append(cmd_latency)
+        if newest is not None:
+            self.sample_t.buf.append(newest.sampled - self.t_start)
+            self.sample_pose.buf.extend(newest.pose)
 
         t = now - self.t_start
         ref = self.trajectory(t)

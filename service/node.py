@@ -155,7 +155,8 @@ class ControllerNode:
         """Run to the end (or a stop/failure) and return the results object. Never raises for run-time failures."""
         opts = self.options
         # states only for a telemetry consumer; results samples spill to a temp file every 256 KiB (a run of days stays flat)
-        loop, scenario = build_loop(opts, record_states=self.on_tick is not None, columns=spilling_columns())
+        # real time: odometry streams at 1 kHz; one tracking sample a tick keeps lockstep's density
+        loop, scenario = build_loop(opts, record_states=self.on_tick is not None, columns=spilling_columns(), sample_per_tick=opts.mode == "realtime")
         self._duration = scenario.duration
         status, reason = "ok", None
         timing: dict[str, Any] = {}

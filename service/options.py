@@ -165,13 +165,14 @@ class ControllerOptions:
             params["period"] = scenario.period
         return params
 
-    def loop_config(self, record_states: bool = True) -> LoopConfig:
+    def loop_config(self, record_states: bool = True, sample_per_tick: bool = False) -> LoopConfig:
         return LoopConfig(
             period=self.resolved_scenario().period,
             stale_after=self.stale_after,
             predictor=self.predictor,
             predict_delay=self.predict_delay,
             record_states=record_states,
+            sample_per_tick=sample_per_tick,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -219,12 +220,12 @@ def check_run_length(scenario: Scenario) -> Scenario:
     return scenario
 
 
-def build_loop(options: ControllerOptions, t_start: float = 0.0, record_states: bool = True, columns: ColumnFactory = memory_columns) -> tuple[ControlLoop, Scenario]:
-    """The control loop for ``options``, and the resolved scenario (``record_states``: see LoopConfig; ``columns``: see ControlLoop)."""
+def build_loop(options: ControllerOptions, t_start: float = 0.0, record_states: bool = True, columns: ColumnFactory = memory_columns, sample_per_tick: bool = False) -> tuple[ControlLoop, Scenario]:
+    """The control loop for ``options``, and the resolved scenario (``record_states``, ``sample_per_tick``: see LoopConfig; ``columns``: see ControlLoop)."""
     scenario = options.resolved_scenario()
     controllers = make_controllers(options.controller, options.controller_params(), seed=options.seed)
     kinematics = MecanumKinematics(geometry_preset(scenario.geometry))
-    loop = ControlLoop(scenario.trajectory, controllers, kinematics, options.loop_config(record_states), t_start=t_start, u_limit=scenario.u_limit, columns=columns)
+    loop = ControlLoop(scenario.trajectory, controllers, kinematics, options.loop_config(record_states, sample_per_tick), t_start=t_start, u_limit=scenario.u_limit, columns=columns)
     return loop, scenario
 
 

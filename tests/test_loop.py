@@ -285,3 +285,19 @@ def test_record_states_off_changes_nothing_but_the_records() -> None:
     assert list(on.tick_u) == list(off.tick_u) and list(on.tick_sat) == list(off.tick_sat) and list(on.sample_pose) == list(off.sample_pose)
     assert recs_on[10].states[0]["kp"] != 0 and recs_off[10].states == ({}, {}, {})
     assert [r.wheels for r in recs_on] == [r.wheels for r in recs_off]
+
+
+def test_one_tracking_sample_a_tick_in_real_time_and_every_sample_otherwise() -> None:
+    """Real time streams odometry at 1 kHz: its loop keeps the newest sample a tick (lockstep's
+    density, 50x less to keep); lockstep and in process keep every sample they are handed."""
+    traj = lambda t: (0.3, 0.2, 0.4)  # noqa: E731
+    loops = {flag: ControlLoop(traj, make_controllers("pid", seed=0), KIN, LoopConfig(sample_per_tick=flag)) for flag in (False, True)}
+    for k in range(4):
+        batch = [odom(50 * k + i, 0.05 * k + 0.001 * i, (0.01 * i, 0.0, 0.0)) for i in range(50)]
+        for loop in loops.values():
+            loop.tick(0.05 * k + 0.0499, batch)
+    every, per_tick = loops[False], loops[True]
+    assert every.metrics()["samples"] == 200 and per_tick.metrics()["samples"] == 4
+    assert list(per_tick.sample_t.values()) == pytest.approx([0.05 * k + 0.049 for k in range(4)])
+    assert per_tick.counters == every.counters  # every message still counted, every tick the same
+    assert list(per_tick.tick_u.values().ravel()) == list(every.tick_u.values().ravel())  # the control law saw the same odometry

@@ -78,6 +78,8 @@ def test_short_realtime_run_tracks_and_reports_timing(free_port, subprocess_env,
     assert res["status"] == "ok" and res["mode"] == "realtime" and res["schema"] == "snpid.results"
     # 4 s at 20 Hz: every deadline was either ticked or counted as missed (a stall skips, never bursts)
     assert res["timing"]["ticks"] + res["timing"]["deadline_misses"] == 80
+    # odometry streams at 1 kHz; the metrics keep one sample a tick (the newest the tick had)
+    assert 0 < res["metrics"]["samples"] <= res["timing"]["ticks"]
     assert res["counters"]["controller"]["ticks"] == res["timing"]["ticks"]
     assert res["counters"]["plant"]["applied"] >= 70
     for key in ("p50", "p99", "max"):
