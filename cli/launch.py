@@ -215,6 +215,11 @@ def run_networked(
                 break
             time.sleep(0.02)
     finally:
+        if plant is not None and plant.poll() is None and _plant_said(endpoint_path):
+            try:  # it said why it cannot start and is on its way out: its own exit code is the record
+                plant.proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                pass
         for child in (controller, plant):
             if child is not None:
                 child.stop(timeout=5.0)

@@ -399,7 +399,7 @@ class RealtimeZenohLink(ZenohLink):
 
     def halt(self) -> None:
         if self._publisher is not None:  # BLOCK: the one command that must not be shed (without a watchdog only it stops the wheels)
-            self.session.put(self.keys.wheel_cmd, msg.encode(msg.WheelCommand(seq=self._last_seq + 1, sent=time.monotonic(), wheels=(0.0, 0.0, 0.0, 0.0), session=self.session_id)), congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+            self.session.put(self.keys.wheel_cmd, msg.encode(msg.WheelCommand(seq=self._last_seq + 1, sent=time.monotonic(), wheels=(0.0, 0.0, 0.0, 0.0), session=self.session_id)), encoding=ENCODING, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
 
     def close(self) -> None:
         """Undeclare; the bad payloads that came after the last tick were counted as they came."""
