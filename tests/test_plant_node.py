@@ -201,11 +201,12 @@ def test_twist_commands_and_odometry_rate(start_plant) -> None:
     t0, t1 = _applied_time(plant, first), _applied_time(plant, stop)
     st = plant.status()
     assert st["true_pose"] == pytest.approx(list(integrate_twist(0, 0, 0, *twist, t1 - t0)), abs=1e-9)
-    # samples on the 50 Hz grid: consecutive sampled instants 20 ms apart, seq without gaps
+    # samples on the 50 Hz grid: each seq is one 20 ms step of the sampled instant. The stream is
+    # best effort (DROP): a busy machine may shed some on the way, so gaps in seq are allowed,
+    # but what arrived is in order and exactly on the grid
     odom = [o for o, _ in plant.odom()]
-    assert [o.seq for o in odom] == list(range(odom[0].seq, odom[0].seq + len(odom)))
-    gaps = [b.sampled - a.sampled for a, b in zip(odom, odom[1:])]
-    assert all(g == pytest.approx(0.02, abs=1e-6) for g in gaps)
+    assert len(odom) >= 2 and all(b.seq > a.seq for a, b in zip(odom, odom[1:]))
+    assert all(b.sampled - a.sampled == pytest.approx(0.02 * (b.seq - a.seq), abs=1e-6) for a, b in zip(odom, odom[1:]))
 
 
 # ----------------------------------------------------------------------------- impairment
