@@ -64,7 +64,7 @@ from snpid.protocol import messages as msg
 from snpid.protocol import zenoh_log
 from snpid.protocol.keys import Keys, id_of_key, id_text, new_id
 from snpid.protocol.options import UsageError, one_line, run_cli, with_options
-from snpid.protocol.outputs import OutputError, write_or_keep
+from snpid.protocol.outputs import OutputError, write_or_keep, write_output
 from snpid.protocol.ratelimit import RateLimitedLog
 from snpid.protocol.session import SWITCH_INTERVAL, bound_endpoints, endpoint
 
@@ -480,14 +480,10 @@ def _drop(query: Any) -> None:
 
 
 def write_endpoint(path: Path, info: dict[str, Any]) -> None:
-    """Write the endpoint file (``--endpoint-out``) as JSON atomically (temp file + rename): the
-    launcher polls for it and must never read half of it. Its own file in the launcher's work
-    folder, not a user's output (those follow ``snpid.protocol.outputs``: ``write_status``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(info, indent=1, allow_nan=False, default=str) + "\n")
-    os.replace(tmp, path)
+    """Write the endpoint file (``--endpoint-out``) as JSON: a regular file is replaced atomically
+    (``snpid.protocol.outputs``' rule), so the launcher polling for it never reads half of it.
+    Raises OutputError (an OSError)."""
+    write_output(path, json.dumps(info, indent=1, allow_nan=False, default=str) + "\n", what="--endpoint-out")
 
 
 def write_status(path: Path, status: dict[str, Any]) -> Path:
