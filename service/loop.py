@@ -186,7 +186,7 @@ class ControlLoop:
         cmd_latency = None
         transport = None
         per_tick = self.config.sample_per_tick
-        newest = None
+        before = self.last_odom
         for i, odom in enumerate(odometry):
             self.counters["odom_received"] += 1
             last = self.last_odom
@@ -197,18 +197,16 @@ class ControlLoop:
             if received is not None:
                 transport = received[i] - odom.sent
                 self.odom_transport.buf.append(transport)
-            if per_tick:
-                newest = odom
-            else:
+            if not per_tick:
                 self.sample_t.buf.append(odom.sampled - self.t_start)
                 self.sample_pose.buf.extend(odom.pose)
             if odom.cmd_seq > self._last_acked and odom.cmd_applied is not None and odom.cmd_sent is not None:
                 self._last_acked = odom.cmd_seq
                 cmd_latency = odom.cmd_applied - odom.cmd_sent
                 self.cmd_latencies.buf.append(cmd_latency)
-        if newest is not None:
-            self.sample_t.buf.append(newest.sampled - self.t_start)
-            self.sample_pose.buf.extend(newest.pose)
+        if per_tick and self.last_odom is not before:  # the newest odometry this tick accepted
+            self.sample_t.buf.append(self.last_odom.sampled - self.t_start)  # type: ignore[union-attr]
+            self.sample_pose.buf.extend(self.last_odom.pose)  # type: ignore[union-attr]
 
         t = now - self.t_start
         ref = self.trajectory(t)
