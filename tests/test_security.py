@@ -257,6 +257,8 @@ def test_a_plant_holding_a_client_key_or_another_hosts_certificate_is_refused_an
         assert made.returncode == 0, made.stderr
         render("controller.json5", tmp_path, port, out_name=f"controller-{who}.json5")
         impostors[who] = procs.start(f"fake-plant-{who}", plant_cmd(port, "--zenoh-config", f"fake-{who}.json5", "--status-out", str(tmp_path / f"fake-{who}.json")), cwd=tmp_path)
+    for who, fake in impostors.items():  # listening before any controller dials: a dial that finds nothing there is another failure
+        wait_for(lambda: " ready (" in fake.stderr(), HANG, f"the {who} impostor listening", procs)
     results = {who: tmp_path / f"c-{who}.json" for who in ports}
     ctrls = {}
     for who, port in ports.items():
