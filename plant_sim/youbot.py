@@ -60,7 +60,6 @@ node calls these same methods, so it reproduces an in-process run bit for bit.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from typing import Any, Callable
 
 import numpy as np
@@ -394,8 +393,8 @@ class YoubotPlant:
         """Odometry delivered by ``t``, in delivery order, with ``sent`` = delivery time, or
         ``stamp()`` when given (a real-time shell: the clock when it is published)."""
         if stamp is None:
-            return [replace(o, sent=when) for when, o in self.odom_queue.pop_due(t)]
-        return [replace(o, sent=stamp()) for _, o in self.odom_queue.pop_due(t)]
+            return [_sent_at(o, when) for when, o in self.odom_queue.pop_due(t)]
+        return [_sent_at(o, stamp()) for _, o in self.odom_queue.pop_due(t)]
 
     @property
     def flags(self) -> int:
@@ -533,3 +532,10 @@ class YoubotPlant:
             "wheel_velocities": list(self.base.wheel_velocities),
             "latency": {"cmd": cmd_stats, "odom": odom_stats},
         }
+
+
+def _sent_at(o: Odometry, sent: float) -> Odometry:
+    """A copy of ``o`` with ``sent`` set: a queued sample can be delivered twice (duplication), so
+    the copy, never the queued object, is stamped. By position: ``dataclasses.replace`` inspects
+    the fields on every call (about 4 µs of a 40 µs lockstep step)."""
+    return Odometry(o.seq, sent, o.sampled, o.pose, o.wheel_angles, o.wheel_velocities, o.cmd_seq, o.cmd_sent, o.cmd_applied, o.flags, o.plant, o.owner)

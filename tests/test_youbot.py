@@ -307,3 +307,18 @@ def test_how_advance_is_chunked_does_not_change_what_happens(chunks: list[float]
         assert (x.seq, x.cmd_seq, x.flags) == (y.seq, y.cmd_seq, y.flags)
         assert x.sampled == pytest.approx(y.sampled, abs=1e-12) and x.sent == pytest.approx(y.sent, abs=1e-12)
         assert x.pose == pytest.approx(y.pose, abs=1e-9)
+
+
+def test_a_delivered_sample_is_a_copy_stamped_with_its_delivery_time_every_field_kept():
+    # the plant stamps a copy (a duplicated sample is delivered twice); every other field is kept
+    import dataclasses
+
+    from snpid.plant_sim.youbot import _sent_at
+    from snpid.protocol.messages import Odometry
+
+    values = {f.name: i + 1.5 if f.type in ("float", "float | None") else i + 1 for i, f in enumerate(dataclasses.fields(Odometry))}
+    values.update(pose=(1.0, 2.0, 3.0), wheel_angles=(4.0, 5.0, 6.0, 7.0), wheel_velocities=(8.0, 9.0, 10.0, 11.0))
+    o = Odometry(**values)
+    copy = _sent_at(o, 99.25)
+    assert copy == dataclasses.replace(o, sent=99.25)
+    assert copy is not o and o.sent == values["sent"]
