@@ -240,9 +240,46 @@ def lockstep_throughput(duration: float, log=print, workdir: Path | None = None)
     return out
 
 
-def bare_round_trips(n: int, workdir: Path) -> list[float]:
+class StepWork:
+    """The work of one lockstep step done in this process, wire codecs included: encode the
+    step request, decode it, ``YoubotPlant.lockstep_step``, encode the reply, decode it, and
+    the controller's ``ControlLoop.tick`` (EKF-SNPID, ``sinusoid``) on its odometry. What a
+    networked step does besides the Zenoh round trip and the shells' own handling."""
+
+    def __init__(self, steps: int) -> None:
+        from snpid.cli.harness import plant_options_for
+        from snpid.plant_sim.options import build_plant
+        from snpid.service.options import ControllerOptions, build_loop
+
+        copts = ControllerOptions(scenario="sinusoid", controller="ekf-snpid", mode="inprocess", duration=(steps + 1) * 0.05)
+        self.loop, self.scenario = build_loop(copts, t_start=0.0, record_states=False)
+        self.model = build_plant(plant_options_for(copts), t0=0.0)
+        self.k = 0
+        self.odometry: Any = self._step(None, 0.0)
+
+    def _step(self, command: Any, until: float) -> Any:
+        from snpid.protocol import messages as msg
+
+        request = msg.StepRequest(seq=self.k, t=self.model.t, until=until, command=command, session=1)
+        return msg.decode_step_reply(msg.encode(self.model.lockstep_step(msg.decode_step_request(msg.encode(request))))).odometry
+
+    def __call__(self) -> None:
+        from snpid.protocol.messages import WheelCommand
+
+        t = self.k * self.scenario.period
+        cmd, _record = self.loop.tick(t, self.odometry)
+        self.k += 1
+        self.odometry = self._step(WheelCommand(cmd.seq, cmd.sent, cmd.wheels, cmd.twist, 1), self.k * self.scenario.period)
+
+
+def bare_round_trips(n: int, workdir: Path, work: Any = None) -> tuple[list[float], list[float]]:
     """``n`` query round trips (s) from this process to a bare Zenoh queryable in a child
-    (``benchmarks.roundtrip_child``: 150 B each way, the reply sent from Zenoh's callback)."""
+    (``benchmarks.roundtrip_child``: 150 B each way, the reply sent from Zenoh's callback).
+
+    With ``work`` (a callable), it is called and timed after every round trip: the cost of a
+    step's work when it runs between round trips, as a lockstep step's does (caches and
+    branch predictors shared with Zenoh's threads, not a tight loop's). Returns (round trips,
+    work times)."""
     import subprocess
     import sys
 
@@ -262,7 +299,8 @@ def bare_round_trips(n: int, workdir: Path) -> list[float]:
             for _ in range(200):  # warm-up; the first gets wait for the declaration to arrive
                 for _reply in querier.get(payload=PAYLOAD):
                     break
-            out = []
+            out: list[float] = []
+            spent: list[float] = []
             clock = time.perf_counter
             for _ in range(n):
                 t = clock()
@@ -270,22 +308,39 @@ def bare_round_trips(n: int, workdir: Path) -> list[float]:
                     reply.ok.payload.to_bytes()
                     break
                 out.append(clock() - t)
+                if work is not None:
+                    t = clock()
+                    work()
+                    spent.append(clock() - t)
             querier.undeclare()
-        return out
+        return out, spent
     finally:
         if child.stdin is not None:
             child.stdin.close()
         child.wait(10)
 
 
-def lockstep_step_intervals(steps: int, workdir: Path) -> tuple[list[float], str]:
+def lockstep_step_intervals(steps: int, workdir: Path) -> tuple[list[float], list[float], str]:
     """The tick intervals (s) of a real ``ControllerNode`` (EKF-SNPID, ``sinusoid``) in this
-    process stepping a lockstep plant child ``steps`` times, and the run's status."""
+    process stepping a lockstep plant child ``steps`` times, the duration of each step call
+    (the link's ``sim/step`` query from encoding the request to the decoded reply: the round
+    trip plus the plant's handling plus this side's codecs), and the run's status."""
     from snpid.cli.launch import Child, plant_argv
     from snpid.plant_sim.options import PlantOptions
     from snpid.protocol.session import free_port
+    from snpid.service import links
     from snpid.service.node import ControllerNode
     from snpid.service.options import ControllerOptions
+
+    calls: list[float] = []
+    unwrapped = links.LockstepZenohLink._step_over_zenoh
+
+    def timed(self: Any, request: Any) -> Any:  # the link as it is, timed from outside
+        t = time.perf_counter()
+        try:
+            return unwrapped(self, request)
+        finally:
+            calls.append(time.perf_counter() - t)
 
     port = free_port()
     with open(workdir / "plant-lockstep.log", "ab") as plant_log:
@@ -294,18 +349,27 @@ def lockstep_step_intervals(steps: int, workdir: Path) -> tuple[list[float], str
         logging.getLogger("snpid.controller").setLevel(logging.WARNING)
         try:
             copts = ControllerOptions(scenario="sinusoid", controller="ekf-snpid", mode="lockstep", duration=steps * 0.05, port=port, startup_timeout=30.0)
-            res = ControllerNode(copts, on_tick=lambda rec: stamps.append(time.perf_counter())).run()
+            links.LockstepZenohLink._step_over_zenoh = timed  # type: ignore[method-assign]
+            try:
+                res = ControllerNode(copts, on_tick=lambda rec: stamps.append(time.perf_counter())).run()
+            finally:
+                links.LockstepZenohLink._step_over_zenoh = unwrapped  # type: ignore[method-assign]
         finally:
             plant.stop(timeout=10.0)
-    return list(np.diff(stamps)), str(res.get("status"))
+    return list(np.diff(stamps)), calls[1:], str(res.get("status"))  # calls[0]: step 0, before the first tick
 
 
 def lockstep_against_bare(rounds: int, steps: int, log=print, workdir: Path | None = None) -> dict[str, Any]:
-    """Lockstep ticks/s as a share of the bound a bare query round trip sets, side by side.
+    """Lockstep ticks/s as a share of the bound a bare query round trip sets, side by side,
+    and where a step's time goes.
 
-    Each round runs, in shuffled order, ``steps`` bare round trips and a lockstep run of
-    ``steps`` ticks; per round, bound = 1 / median round trip, lockstep = 1 / median tick
-    interval, ratio = lockstep / bound; reported: medians over rounds.
+    Each round runs, in shuffled order, ``steps`` bare round trips (each followed by one
+    :class:`StepWork`, timed), a lockstep run of ``steps`` ticks and ``steps`` StepWorks in
+    a tight loop; per round, bound =
+    1 / median round trip R, lockstep = 1 / median tick interval L, ratio = R / L. A step is
+    R + W + O: W = the work of a step (median :class:`StepWork` between round trips), O =
+    what the shells and Zenoh add (L - R - W). ``floor_ratio`` = R / (R + W): the most any
+    lockstep doing this work could reach (O = 0). Reported: medians over rounds.
     """
     import random
 
@@ -313,19 +377,38 @@ def lockstep_against_bare(rounds: int, steps: int, log=print, workdir: Path | No
     work.mkdir(parents=True, exist_ok=True)
     per_round = []
     for r in range(rounds):
-        order = ["bare", "lockstep"]
+        order = ["bare", "lockstep", "hot"]
         random.shuffle(order)
         got: dict[str, Any] = {}
         for what in order:
-            if what == "bare":
-                got["bare"] = bare_round_trips(steps, work)
+            if what == "hot":  # the same work in a tight loop, for comparison
+                unit, hot = StepWork(steps), []
+                for _ in range(steps):
+                    t0 = time.perf_counter()
+                    unit()
+                    hot.append(time.perf_counter() - t0)
+                got["hot"] = hot
+            elif what == "bare":
+                got["bare"], got["work"] = bare_round_trips(steps, work, StepWork(steps))
             else:
-                got["lockstep"], got["status"] = lockstep_step_intervals(steps, work)
+                got["lockstep"], got["calls"], got["status"] = lockstep_step_intervals(steps, work)
         bare, lock = float(np.median(got["bare"])), float(np.median(got["lockstep"]))
-        per_round.append({"bare_rtt_p50_us": bare * 1e6, "bare_rtt_p90_us": float(np.percentile(got["bare"], 90)) * 1e6, "lockstep_interval_p50_us": lock * 1e6, "lockstep_interval_p90_us": float(np.percentile(got["lockstep"], 90)) * 1e6, "ratio": bare / lock, "status": got["status"]})
-        log(f"  lockstep vs bare round {r + 1}/{rounds}: bare {bare * 1e6:.0f} us, step {lock * 1e6:.0f} us, ratio {bare / lock:.2f}")
+        w, call = float(np.median(got["work"])), float(np.median(got["calls"]))
+        per_round.append({
+            "bare_rtt_p50_us": bare * 1e6, "bare_rtt_p90_us": float(np.percentile(got["bare"], 90)) * 1e6,
+            "lockstep_interval_p50_us": lock * 1e6, "lockstep_interval_p90_us": float(np.percentile(got["lockstep"], 90)) * 1e6,
+            "step_work_p50_us": w * 1e6, "step_work_tight_loop_p50_us": float(np.median(got["hot"])) * 1e6, "step_call_p50_us": call * 1e6, "controller_between_calls_us": (lock - call) * 1e6,
+            "overhead_us": (lock - bare - w) * 1e6, "ratio": bare / lock, "floor_ratio": bare / (bare + w), "status": got["status"],
+        })
+        log(f"  lockstep vs bare round {r + 1}/{rounds}: bare {bare * 1e6:.0f} us, work {w * 1e6:.0f} us, step {lock * 1e6:.0f} us, ratio {bare / lock:.2f} (floor {bare / (bare + w):.2f})")
     med = lambda k: float(np.median([p[k] for p in per_round]))  # noqa: E731
     return {
+        "step_work_p50_us": med("step_work_p50_us"),
+        "step_work_tight_loop_p50_us": med("step_work_tight_loop_p50_us"),
+        "step_call_p50_us": med("step_call_p50_us"),
+        "controller_between_calls_us": med("controller_between_calls_us"),
+        "overhead_us": med("overhead_us"),
+        "floor_ratio": med("floor_ratio"),
         "rounds": rounds,
         "steps_per_round": steps,
         "bare_rtt_p50_us": med("bare_rtt_p50_us"),

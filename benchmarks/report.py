@@ -172,8 +172,25 @@ def transport_lines(s: dict[str, Any]) -> list[str]:
             [
                 ["bare Zenoh query round trip, 150 B each way, reply from the callback (`benchmarks/roundtrip_child.py`): the bound", _f(lb["bare_rtt_p50_us"], "{:.0f}"), _f(lb["bound_per_s"], "{:,.0f}"), "1.00"],
                 ["lockstep: `ControllerNode` (EKF-SNPID) ↔ lockstep plant process, 1 / median tick interval", _f(lb["lockstep_interval_p50_us"], "{:.0f}"), _f(lb["lockstep_per_s"], "{:,.0f}"), f"{lb['ratio_median']:.2f} ({lb['ratio_min']:.2f}-{lb['ratio_max']:.2f})"],
-            ],
+            ]
+            + (
+                [
+                    ["  of which the step call (request encoded → reply decoded: round trip, the plant's handling, this side's codecs)", _f(lb["step_call_p50_us"], "{:.0f}"), "", ""],
+                    ["  of which the controller between step calls (tick, driver, schedule)", _f(lb["controller_between_calls_us"], "{:.0f}"), "", ""],
+                    ["a step's work W in one process, timed after each bare round trip (`StepWork`: both codecs both ways, the plant's `lockstep_step`, `ControlLoop.tick`)", _f(lb["step_work_p50_us"], "{:.0f}"), "", ""],
+                    ["  the same work in a tight loop (no round trips between)", _f(lb.get("step_work_tight_loop_p50_us"), "{:.0f}"), "", ""],
+                    ["floor: bare round trip + W (a lockstep with no overhead of its own)", _f(lb["bare_rtt_p50_us"] + lb["step_work_p50_us"], "{:.0f}"), _f(1e6 / (lb["bare_rtt_p50_us"] + lb["step_work_p50_us"]), "{:,.0f}"), f"{lb['floor_ratio']:.2f}"],
+                ]
+                if "floor_ratio" in lb
+                else []
+            ),
         )
+        if "floor_ratio" in lb:
+            out += [
+                "",
+                f"A step is the round trip R, its work W and what the two shells and Zenoh add, O = L − R − W (here {lb['overhead_us']:.0f} µs): even with O = 0 a step doing this work reaches R / (R + W) = {lb['floor_ratio']:.2f} of the bound. "
+                f"75 % needs W + O ≤ R / 3 ({lb['bare_rtt_p50_us'] / 3:.0f} µs here). The same work in a tight loop costs {lb.get('step_work_tight_loop_p50_us', math.nan):.0f} µs; between round trips it takes {lb['step_work_p50_us'] / lb.get('step_work_tight_loop_p50_us', math.nan):.1f}× that (cold caches shared with Zenoh's threads and the other process, we believe; not measured further).",
+            ]
         out += ["", f"A `getBasePosition`-style query per real-time tick instead of the 1 kHz stream would cost one such round trip per tick before the command could go out (p50 {lb['bare_rtt_p50_us']:.0f} µs here, more under load) and, with an injected odometry delay d, d more: at d ≥ one period the tick could not wait for it, so its data would be a period old again. The stream costs CPU instead (above) and keeps the command on its deadline."]
     lk = s["lockstep"]
     a_ = lk["node_in_this_process"]

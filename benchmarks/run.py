@@ -105,7 +105,7 @@ def _targets(sections: dict[str, Any]) -> list[dict[str, Any]]:
     tr = sections.get("transport", {})
     lb = tr.get("lockstep_vs_bare")
     if lb:
-        out.append({"what": "lockstep ticks/s over the bound of a bare Zenoh query round trip (~150 B, two Python processes), side by side", "target": "≥ 75 %", "measured": f"{lb['lockstep_per_s']:,.0f} vs {lb['bound_per_s']:,.0f} /s: {100 * lb['ratio_median']:.0f} % (rounds {100 * lb['ratio_min']:.0f}-{100 * lb['ratio_max']:.0f} %)", "met": lb["ratio_median"] >= 0.75})
+        out.append({"what": "lockstep ticks/s over the bound of a bare Zenoh query round trip (~150 B, two Python processes), side by side", "target": "≥ 75 %", "measured": f"{lb['lockstep_per_s']:,.0f} vs {lb['bound_per_s']:,.0f} /s: {100 * lb['ratio_median']:.0f} % (rounds {100 * lb['ratio_min']:.0f}-{100 * lb['ratio_max']:.0f} %)" + (f"; the step's own work alone caps it at {100 * lb['floor_ratio']:.0f} %" if "floor_ratio" in lb else ""), "met": lb["ratio_median"] >= 0.75})
     ad = tr.get("added_delay")
     if ad:
         lag, c1, o1 = ad["odometry_plant_publish_lag_ms"], ad["command_one_way_added_ms"], ad["odometry_one_way_added_ms"]
