@@ -21,7 +21,9 @@ receive time. All stamps are ``time.monotonic()`` of one host, so they compare.
   next 20 Hz sampling instant is not transport); equals the sum of the two one-way
   figures of that pair.
 * reference: the round trip of a Zenoh query to the plant's ``status``
-  queryable (no injected delay; includes building the status reply).
+  queryable (no injected delay; includes building the status reply), after the
+  commands; the odometry published meanwhile is reported apart (the publish lag
+  while the plant answers a status query every 20 ms), not in the figures above.
 
 Lockstep throughput
 -------------------
@@ -123,6 +125,7 @@ def added_delay(duration: float, log=print, workdir: Path | None = None, odom_ra
                 pub.put(msg.encode(msg.WheelCommand(seq=k, sent=t, wheels=(0.0, 0.0, 0.0, 0.0), session=sid)))
                 sent[k] = t
             time.sleep(2 * INJECTED + 0.2)
+            queries_from = time.monotonic()  # odometry after this came while the plant answered status queries
             # query round trip, no injected delay
             for _ in range(50 if duration < 30 else 200):
                 t0 = time.monotonic()
@@ -144,9 +147,12 @@ def added_delay(duration: float, log=print, workdir: Path | None = None, odom_ra
             decoded.append((msg.decode_odometry(payload), t_rx))
         except msg.MessageError:
             pass
-    cmd_oneway, odom_oneway, odom_publish, odom_transport, rtt = [], [], [], [], []
+    cmd_oneway, odom_oneway, odom_publish, odom_transport, rtt, publish_queried = [], [], [], [], [], []
     acked: set[int] = set()
     for o, t_rx in decoded:
+        if t_rx >= queries_from:  # the plant answering status queries: reported apart
+            publish_queried.append(o.sent - o.sampled - INJECTED)
+            continue
         extra = t_rx - o.sampled - INJECTED
         odom_oneway.append(extra)
         odom_publish.append(o.sent - o.sampled - INJECTED)
@@ -172,6 +178,7 @@ def added_delay(duration: float, log=print, workdir: Path | None = None, odom_ra
         "odometry_one_way_added_ms": ms(dist(odom_oneway)),
         "odometry_plant_publish_lag_ms": ms(dist(odom_publish)),
         "odometry_zenoh_ms": ms(dist(odom_transport)),
+        "odometry_plant_publish_lag_while_queried_ms": ms(dist(publish_queried)),
         "round_trip_added_ms": ms(dist(rtt)),
         "status_query_rtt_ms": ms(dist(query_rtt)),
         "plant_applied_delays": {k: (v.get("delay") if isinstance(v, dict) else v) for k, v in applied.items()} if isinstance(applied, dict) else applied,

@@ -150,7 +150,8 @@ def transport_lines(s: dict[str, Any]) -> list[str]:
         ("odometry_plant_publish_lag_ms", "  of which the plant's publish lag"),
         ("odometry_zenoh_ms", "  of which Zenoh (received − published)"),
     )
-    out += _delay_table(a, keys + (("round_trip_added_ms", "round trip (command → acknowledging odometry, − 2d − sampling wait)"), ("status_query_rtt_ms", "reference: `status` query round trip (no injected delay)")), "what")
+    extra = (("odometry_plant_publish_lag_while_queried_ms", "the plant's publish lag while it answers a `status` query every 20 ms (after the commands)"),) if "odometry_plant_publish_lag_while_queried_ms" in a else ()
+    out += _delay_table(a, keys + (("round_trip_added_ms", "round trip (command → acknowledging odometry, − 2d − sampling wait)"), ("status_query_rtt_ms", "reference: `status` query round trip (no injected delay)")) + extra, "what")
     a20 = s.get("added_delay_20hz")
     if a20:
         out += ["", f"The same at the old default, 20 Hz odometry ({a20['odometry_received']} odometry messages):", ""]
