@@ -34,9 +34,9 @@ import numpy as np
 from snpid.cli.harness import plant_options_for
 from snpid.plant_sim.batch import BatchPlant, Schedule, odometry_noise, plant_schedule
 from snpid.plant_sim.batch import unsupported as plant_unsupported
+from snpid.plant_sim.latency import exact_delay_summary
 from snpid.plant_sim.options import PlantOptions
 from snpid.protocol.robot import MecanumKinematics, geometry as geometry_preset
-from snpid.protocol.stats import distribution
 from snpid.service.batch import BATCH_CONTROLLERS, BatchLoop, loop_schedule, make_batch_controller
 from snpid.service.batch.loop import _distributions_rows
 from snpid.service.controllers import AXES, CONTROLLERS, EKF_VARIANTS, make_controllers
@@ -262,13 +262,13 @@ def _plain(obj: Any) -> Any:
 
 def fast_delay_summary(delays: np.ndarray) -> dict[str, float | int | None]:
     """The plant's applied-delay summary (``DeliveryQueue.stats()["delay"]``) of an array, without a Python loop per value."""
-    return {"count": int(np.size(delays)), **distribution(np.sort(np.asarray(delays, dtype=float).ravel()))}
+    return exact_delay_summary(np.asarray(delays, dtype=float))
 
 
 def delay_summaries(delays: np.ndarray, counts: np.ndarray) -> list[dict[str, float | int | None]]:
     """:func:`fast_delay_summary` of ``delays[i, :counts[i]]`` (in any order: sorted first, as the plant's) for every row i."""
     ordered = np.sort(np.asarray(delays, dtype=float), axis=1)  # the NaN pads sort last: the first counts[i] stay the row's delays
-    return [{"count": int(n), **d} for n, d in zip(counts.tolist(), _distributions_rows(ordered, np.asarray(counts, dtype=np.int64)))]
+    return [{"count": int(n), "method": "exact", **d} for n, d in zip(counts.tolist(), _distributions_rows(ordered, np.asarray(counts, dtype=np.int64)))]
 
 
 # ----------------------------------------------------------------------------- the zero-latency API

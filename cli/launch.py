@@ -247,8 +247,9 @@ def run_networked(
     try:
         final_status = json.loads(status_path.read_text())
         results.setdefault("counters", {})["plant_final"] = final_status.get("counters", final_status)
-        if not results.get("applied_delays"):
-            results["applied_delays"] = final_status.get("latency", {})
+        if not _exact_delays(results.get("applied_delays")) and final_status.get("latency"):
+            # missing (no status answer) or a live histogram's (a long real-time run): the plant's exact summaries, made at its exit
+            results["applied_delays"] = final_status["latency"]
     except (OSError, ValueError):
         pass
     endpoint = None
@@ -264,6 +265,13 @@ def run_networked(
         results["reason"] = f"{results.get('reason') or results.get('status')} (the processes' files are kept in {workdir})"
     results["processes"] = {"controller_exit": ctrl_code, "plant_exit": plant.proc.returncode if plant is not None else None, "plant": id_text(run_id), "endpoint": endpoint, "port": _port_of(endpoint), "workdir": kept}
     return results, exit_code(results)
+
+
+def _exact_delays(applied: Any) -> bool:
+    """True when ``applied_delays`` has both directions with an exact delay summary (``method`` "exact")."""
+    if not isinstance(applied, dict) or not applied:
+        return False
+    return all(isinstance(d, dict) and isinstance(d.get("delay"), dict) and d["delay"].get("method") == "exact" for d in applied.values())
 
 
 def _plant_said(endpoint_path: Path) -> str:

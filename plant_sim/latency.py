@@ -47,11 +47,12 @@ import math
 import random
 import re
 from dataclasses import asdict, dataclass, replace
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, Sequence, TypeVar
 
 import numpy as np
 
-from snpid.protocol.stats import distribution
+from snpid.protocol.samples import Column, lerp, percentile_ranks
+from snpid.protocol.stats import PERCENTILES, distribution, percentile_key
 
 T = TypeVar("T")
 
@@ -182,6 +183,12 @@ class DeliveryQueue(Generic[T]):
     recorded when entries are popped (``delays``), so :meth:`stats` describes what
     was actually delivered.
 
+    ``delays`` is an ``array('d')``, 8 B a delivery; a shell that runs for long swaps it for a
+    :class:`~snpid.protocol.samples.Column` that spills to a file (the in-process harness, the
+    plant node). ``live``, when a shell sets it to a :class:`DelayHistogram`, is fed every delay
+    too and answers :meth:`stats` ``(exact=False)`` in bounded time once there are more than
+    :data:`LIVE_EXACT_MAX` delays.
+
     Parameters
     ----------
     model : LatencyModel
@@ -189,7 +196,7 @@ class DeliveryQueue(Generic[T]):
         Seed of the queue's own ``random.Random`` stream.
     """
 
-    __slots__ = ("model", "_rng", "_heap", "_counter", "_last_delivery", "_bad", "_max_index", "delays", "sent", "lost", "duplicated", "delivered", "reordered")
+    __slots__ = ("model", "_rng", "_heap", "_counter", "_last_delivery", "_bad", "_max_index", "delays", "live", "sent", "lost", "duplicated", "delivered", "reordered")
 
     def __init__(self, model: LatencyModel | None = None, seed: int | str = 0) -> None:
         self.model = LatencyModel.none() if model is None else model
@@ -199,7 +206,8 @@ class DeliveryQueue(Generic[T]):
         self._last_delivery = -math.inf
         self._bad = False
         self._max_index = -1
-        self.delays: array[float] = array("d")  # 8 B a delivery: a plant can run for days
+        self.delays: array[float] | Column = array("d")  # 8 B a delivery: a long-running shell swaps in a spilling Column
+        self.live: DelayHistogram | None = None
         self.sent = 0
         self.lost = 0
         self.duplicated = 0
@@ -251,10 +259,12 @@ class DeliveryQueue(Generic[T]):
     def pop_due(self, t: float) -> list[tuple[float, T]]:
         """Remove and return the entries due at or before ``t``, in delivery order."""
         out: list[tuple[float, T]] = []
-        heap = self._heap
+        heap, live = self._heap, self.live
         while heap and heap[0][0] <= t:
             when, _, index, pushed, item = heapq.heappop(heap)
             self.delays.append(when - pushed)
+            if live is not None:
+                live.add(when - pushed)
             self.delivered += 1
             if index < self._max_index:
                 self.reordered += 1
@@ -267,8 +277,18 @@ class DeliveryQueue(Generic[T]):
         """Delivery time of the next entry, or None when empty."""
         return self._heap[0][0] if self._heap else None
 
-    def stats(self) -> dict[str, Any]:
-        """Counters and the distribution of the delays actually applied (s)."""
+    def stats(self, exact: bool = True) -> dict[str, Any]:
+        """Counters and the distribution of the delays actually applied (s).
+
+        ``exact`` (the default): :func:`exact_delay_summary` of every delay, a cost that grows with
+        their number (a sort). ``exact=False`` (a live status): the same while there are at most
+        :data:`LIVE_EXACT_MAX` delays or no ``live`` histogram; beyond, ``live``'s summary, whose
+        cost does not depend on the number of delays (it never reads ``delays``).
+        """
+        if exact or self.live is None or self.delivered <= LIVE_EXACT_MAX:
+            delay = exact_delay_summary(self.delays)
+        else:
+            delay = self.live.summary()
         return {
             "sent": self.sent,
             "lost": self.lost,
@@ -276,20 +296,139 @@ class DeliveryQueue(Generic[T]):
             "delivered": self.delivered,
             "reordered": self.reordered,
             "pending": len(self._heap),
-            # sorted: the summary of what was applied, whatever order it was delivered in (the batch
-            # engine computes the same delays per message and must report the same bits)
-            "delay": {"count": len(self.delays), **distribution(_sorted(self.delays))},  # count: version 1's name of n
+            "delay": delay,
         }
 
 
-def _sorted(delays: Any) -> Any:
-    """The delays sorted: as a numpy array for the plant's ``array('d')`` (the same values, so
-    the same summary to the bit, without a Python float per delay: at the default 1 kHz odometry
-    a 10-minute run holds 600,000, and ``sorted()`` plus the summary of the list took 2 s, so a
-    status query stopped the odometry and outlasted the controller's 1 s timeout), else ``sorted``."""
-    if isinstance(delays, array):
-        return np.sort(np.array(delays, dtype=np.float64))
-    return sorted(delays)
+# A live status summarises at most this many delays exactly (a sort of 16,384 values, ~1 ms);
+# beyond, the histogram's summary: 1 kHz odometry passes it after 16 s.
+LIVE_EXACT_MAX = 1 << 14
+
+
+def exact_delay_summary(delays: Any) -> dict[str, Any]:
+    """The applied-delay summary: ``count``, ``method: "exact"`` and :func:`distribution` of the
+    delays *sorted* (the summary of what was applied, whatever order it was delivered in: the
+    batch engine computes the same delays per message and must report the same bits).
+
+    ``delays``: an ``array('d')``, a :class:`~snpid.protocol.samples.Column` (a spilled one is
+    read back once, 8 B a delay), a numpy array or any iterable of floats. Sorted as a numpy
+    array (no Python float per delay: ``sorted()`` of 600,000 took 2 s).
+    """
+    if isinstance(delays, Column):
+        values = delays.values()
+    elif isinstance(delays, np.ndarray):
+        values = np.array(delays, dtype=np.float64).ravel()
+    else:
+        values = np.array(delays if isinstance(delays, array) else list(delays), dtype=np.float64)
+    values.sort()
+    return {"count": int(values.size), "method": "exact", **distribution(values)}
+
+
+class DelayHistogram:
+    """A bounded summary of applied delays, fed one delay at a time, for a live status.
+
+    Memory and the cost of :meth:`summary` are fixed (:data:`BUCKETS` counts), whatever the
+    number of delays. What it gives:
+
+    * ``count``/``n``, ``min``, ``max``: exact;
+    * ``mean``, ``std``: Welford's running mean and variance (population), exact to rounding
+      (not numpy's pairwise sum over the sorted delays: the last bits may differ from the exact
+      summary's);
+    * percentiles: numpy's linear interpolation between order statistics, each estimated inside
+      the histogram bucket that holds it, so within the bucket's width of the exact value:
+      relative ``1/SUB`` (:data:`RESOLUTION`, 0.2 %) for delays in ``[2**E_MIN, 2**E_MAX)`` s
+      (0.95 µs to 4.6 h), absolute ``2**E_MIN`` s below; 0 is its own bucket (exact), and every
+      estimate is clamped to ``[min, max]`` (a constant delay is reported exactly).
+
+    Buckets: 0; ``(0, 2**E_MIN)``; each octave ``[2**(e-1), 2**e)`` split into :data:`SUB`
+    equal parts (edges are exact binary fractions, found with ``math.frexp``, no logarithm);
+    ``[2**E_MAX, inf)``.
+    """
+
+    SUB = 512
+    E_MIN, E_MAX = -20, 14
+    OCTAVES = E_MAX - E_MIN
+    BUCKETS = 2 + OCTAVES * SUB + 1
+    RESOLUTION = 1.0 / SUB
+    METHOD = "histogram"
+
+    __slots__ = ("counts", "n", "mean", "m2", "min", "max")
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(self.BUCKETS, dtype=np.int64)
+        self.n = 0
+        self.mean = 0.0
+        self.m2 = 0.0
+        self.min = math.inf
+        self.max = -math.inf
+
+    @classmethod
+    def bucket(cls, d: float) -> int:
+        """The bucket index of a delay ``d >= 0`` (a NaN or a negative goes to the last bucket)."""
+        if d == 0.0:
+            return 0
+        if not d > 0.0:
+            return cls.BUCKETS - 1
+        m, e = math.frexp(d)  # d = m * 2**e, m in [0.5, 1): the octave [2**(e-1), 2**e)
+        if e <= cls.E_MIN:
+            return 1
+        if e > cls.E_MAX:
+            return cls.BUCKETS - 1
+        return 2 + (e - cls.E_MIN - 1) * cls.SUB + int((m - 0.5) * (2 * cls.SUB))
+
+    @classmethod
+    def edges(cls, b: int) -> tuple[float, float]:
+        """Bucket ``b``'s ``[low, high)`` (the last one's high is inf)."""
+        if b == 0:
+            return 0.0, 0.0
+        if b == 1:
+            return 0.0, math.ldexp(1.0, cls.E_MIN)
+        if b == cls.BUCKETS - 1:
+            return math.ldexp(1.0, cls.E_MAX), math.inf
+        octave, j = divmod(b - 2, cls.SUB)
+        base = math.ldexp(1.0, cls.E_MIN + octave)
+        return base * (1.0 + j / cls.SUB), base * (1.0 + (j + 1) / cls.SUB)
+
+    def add(self, d: float) -> None:
+        """Count one delay (s)."""
+        self.counts[self.bucket(d)] += 1
+        self.n += 1
+        delta = d - self.mean
+        self.mean += delta / self.n
+        self.m2 += delta * (d - self.mean)
+        if d < self.min:
+            self.min = d
+        if d > self.max:
+            self.max = d
+
+    def order_statistic(self, rank: int, cum: np.ndarray) -> float:
+        """The estimate of the value of ``rank`` (0-based, ascending); ``cum``: the counts' cumulative sum."""
+        b = int(np.searchsorted(cum, rank, side="right"))
+        count = int(self.counts[b])
+        k = rank - (int(cum[b]) - count)
+        lo, hi = self.edges(b)
+        hi = min(hi, self.max)
+        value = lo + (hi - lo) * ((k + 0.5) / count)
+        return min(max(value, self.min), self.max)
+
+    def summary(self, percentiles: Sequence[float] = PERCENTILES) -> dict[str, Any]:
+        """The shape of :func:`exact_delay_summary`, with ``method`` and ``resolution`` (relative, of a percentile)."""
+        keys = [percentile_key(q) for q in percentiles]
+        head = {"count": self.n, "method": self.METHOD, "resolution": self.RESOLUTION}
+        if self.n == 0:
+            return {**head, "n": 0, "mean": None, "std": None, "min": None, **{k: None for k in keys}, "max": None}
+        cum = np.cumsum(self.counts)
+        stats = {r: self.order_statistic(r, cum) for lo, hi, _g, _v in percentile_ranks(self.n, percentiles) for r in (lo, hi)}
+        qs = [lerp(stats[lo], stats[hi], g) for lo, hi, g, _v in percentile_ranks(self.n, percentiles)]
+        return {
+            **head,
+            "n": self.n,
+            "mean": self.mean,
+            "std": math.sqrt(max(self.m2, 0.0) / self.n),
+            "min": self.min,
+            **{k: min(max(v, self.min), self.max) for k, v in zip(keys, qs)},
+            "max": self.max,
+        }
 
 
 # ----------------------------------------------------------------------------- parsing

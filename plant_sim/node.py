@@ -44,7 +44,7 @@ are counted (``ignored_cmd``) and ignored; odometry is returned in the step repl
 published.
 
 SIGINT/SIGTERM (or ``stop_event``) stop it cleanly: tokens and declarations are undeclared,
-``status_out`` is written (status plus the raw applied delays), the session is closed, exit 0.
+``status_out`` is written (the status, its applied-delay summaries exact), the session is closed, exit 0.
 """
 
 from __future__ import annotations
@@ -66,8 +66,10 @@ from snpid.protocol.keys import Keys, id_of_key, id_text, new_id
 from snpid.protocol.options import UsageError, one_line, run_cli, with_options
 from snpid.protocol.outputs import OutputError, write_or_keep, write_output
 from snpid.protocol.ratelimit import RateLimitedLog
+from snpid.protocol.samples import spilling_columns
 from snpid.protocol.session import SWITCH_INTERVAL, bound_endpoints, endpoint
 
+from .latency import DelayHistogram
 from .options import PLANT_OPTIONS, PLANT_PROCESS_OPTIONS, PLANT_SESSION_OPTIONS, PlantOptions, build_plant, plant_options
 from .youbot import StepRefused
 
@@ -118,7 +120,15 @@ class PlantNode:
         self._ignored_logged = False
 
     def _model(self, t0: float) -> Any:
-        return build_plant(self.options, t0=t0, plant_id=self.plant_id, require_token=True)
+        """The plant model, its applied delays kept in bounded memory: columns that spill to an
+        anonymous temporary file every 256 KiB (as the in-process harness's), and a fixed-size
+        histogram that answers a live status once the delays are too many to sort in a cycle."""
+        model = build_plant(self.options, t0=t0, plant_id=self.plant_id, require_token=True)
+        columns = spilling_columns()
+        for queue in (model.cmd_queue, model.odom_queue):
+            queue.delays = columns("d", 1)
+            queue.live = DelayHistogram()
+        return model
 
     # ---------------------------------------------------------------- callbacks (Zenoh threads)
     def _wakeup(self) -> None:
@@ -215,7 +225,10 @@ class PlantNode:
         else:
             log.info("controller session %s is gone%s", id_text(session), " (it was in charge: nobody is now)" if was_owner else "")
 
-    def _status(self, publish: bool = True) -> dict[str, Any]:
+    def _status(self, publish: bool = True, exact: bool = False) -> dict[str, Any]:
+        """The status map. Live (``exact=False``): the applied delays' summaries in bounded time,
+        exact up to ``LIVE_EXACT_MAX`` delays, a histogram's beyond (their ``method`` says which);
+        ``exact``: every delay read back and sorted (at exit, for ``status_out``)."""
         now = self._now()
         if self.options.mode == "realtime":
             if publish:
@@ -223,7 +236,7 @@ class PlantNode:
             else:
                 self.plant.advance(now)
         self._take_rejected()
-        st = self.plant.status(now)
+        st = self.plant.status(now, exact=exact)
         st["robot"] = self.options.robot
         st["mode"] = self.options.mode
         with self._rx_lock:
@@ -446,11 +459,14 @@ class PlantNode:
         return found[0]
 
     def final_status(self) -> dict[str, Any]:
-        """The status with the raw applied delays of both directions (s), for ``status_out``."""
+        """The status with the exact summaries of every delay applied, for ``status_out``.
+
+        Computed once, at exit: the spilled delays are read back and sorted (8 B a delay, for the
+        time of the sort). Its size does not grow with the run (no raw delays: at 1 kHz an hour
+        was 3.6 million numbers); the launcher takes the results' ``applied_delays`` from it."""
         with self._model_lock:
-            st = self._status(publish=False)
+            st = self._status(publish=False, exact=True)
         st["stop_reason"] = self.stop_reason
-        st["delays"] = {"cmd": list(self.plant.cmd_queue.delays), "odom": list(self.plant.odom_queue.delays)}
         return st
 
 

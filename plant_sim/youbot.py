@@ -498,14 +498,15 @@ class YoubotPlant:
             "odom_latency": self.odom_latency.to_dict(),
         }
 
-    def status(self, t: float | None = None) -> dict[str, Any]:
+    def status(self, t: float | None = None, exact: bool = True) -> dict[str, Any]:
         """Parameters, counters, flags and delay statistics as msgpack/JSON-able plain types.
 
         Read-only: it does not advance the plant (``t`` only sets ``uptime``; default the plant time).
+        ``exact=False``: the live status, in bounded time (``DeliveryQueue.stats``).
         """
         now = self.t if t is None else t
-        cmd_stats = self.cmd_queue.stats()
-        odom_stats = self.odom_queue.stats()
+        cmd_stats = self.cmd_queue.stats(exact)
+        odom_stats = self.odom_queue.stats(exact)
         counters = dict(self.counters)
         counters["dropped"] = cmd_stats["lost"]
         counters["odom_dropped"] = odom_stats["lost"]

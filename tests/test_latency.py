@@ -217,7 +217,7 @@ def test_stats_layout_and_values() -> None:
     q.pop_due(5.0)
     st = q.stats()
     assert set(st) == {"sent", "lost", "duplicated", "delivered", "reordered", "pending", "delay"}
-    assert set(st["delay"]) == {"count", "n", "mean", "std", "min", "p50", "p90", "p99", "max"}
+    assert set(st["delay"]) == {"count", "method", "n", "mean", "std", "min", "p50", "p90", "p99", "max"}
     assert st["sent"] == 1000 and st["delivered"] + st["pending"] == 1000
     assert st["delay"]["count"] == st["delay"]["n"] == st["delivered"] == len(q.delays)
     assert st["delay"]["min"] <= st["delay"]["p50"] <= st["delay"]["p90"] <= st["delay"]["p99"] <= st["delay"]["max"]

@@ -313,4 +313,4 @@ def test_the_plants_delay_summary_depends_on_the_delays_not_their_delivery_order
     queue = DeliveryQueue()
     queue.delays.extend(shuffled)
     assert queue.stats()["delay"] == fast_delay_summary(np.array(values)) == fast_delay_summary(np.array(shuffled))
-    assert distribution(sorted(values)) == {k: v for k, v in queue.stats()["delay"].items() if k != "count"}
+    assert distribution(sorted(values)) == {k: v for k, v in queue.stats()["delay"].items() if k not in ("count", "method")}
