@@ -415,7 +415,9 @@ def test_clean_exit_on_signal_writes_status(start_plant, tmp_path, signum) -> No
     st = json.loads(out.read_text())
     assert st["counters"]["applied"] == len(seqs)
     assert st["stop_reason"] == f"{signal.Signals(signum).name} received"
-    assert st["delays"]["cmd"] and all(d == pytest.approx(0.005) for d in st["delays"]["cmd"])
+    cmd = st["latency"]["cmd"]["delay"]  # the exact summary of every delay applied; no raw delays (bounded size)
+    assert cmd["method"] == "exact" and cmd["count"] == st["latency"]["cmd"]["delivered"] >= len(seqs)
+    assert cmd["min"] == pytest.approx(0.005) and cmd["max"] == pytest.approx(0.005) and "delays" not in st
     assert "Traceback" not in plant.stderr()
 
 

@@ -144,17 +144,18 @@ def test_results_that_cannot_be_written_after_the_run_are_kept_printed_and_exit_
 
 
 def test_a_plant_status_that_cannot_be_written_is_kept_and_exit_3(procs, free_port: int, env: dict[str, str], tiny_disk: Path) -> None:
-    (tiny_disk / "filler").write_bytes(b"x" * 8192)  # leaves one page: the probe fits, a status with 1000 delays does not
+    (tiny_disk / "filler").write_bytes(b"x" * 8192)  # leaves one page: the start-up probe fits
     procs.env = env
     status = tiny_disk / "status.json"
     plant = procs.start("plant", plant_cmd(free_port, "--odom-rate", "500", "--status-out", str(status)))
     wait_for(lambda: "ready" in plant.stderr(), 60, "the plant to start", procs)
-    time.sleep(2.0)  # ~1000 odometry messages through the delay queue (their delays are in the status)
+    (tiny_disk / "filler-2").write_bytes(b"x" * 4096)  # the disk fills while the plant runs: the ~3.5 KB status no longer fits
+    time.sleep(2.0)  # ~1000 odometry messages through the delay queue (their summary is in the status)
     plant.signal(signal.SIGTERM)
     assert plant.wait(60) == 3, plant.stderr()
     [kept] = _unsaved(env)
     saved = json.loads(kept.read_text())
-    assert saved["stop_reason"] == "SIGTERM received" and len(saved["delays"]["odom"]) > 100
+    assert saved["stop_reason"] == "SIGTERM received" and saved["latency"]["odom"]["delay"]["count"] > 100
     assert f"status not written: --status-out: {status}: No space left on device; kept in {kept}" in plant.stderr()
 
 
