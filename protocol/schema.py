@@ -112,7 +112,11 @@ def _vec(n: int) -> dict[str, Any]:
 
 def _delay_summary() -> dict[str, Any]:
     stats = {k: _NUM_OR_NULL for k in ("mean", "std", "min", "p50", "p90", "p99", "max")}
-    return _obj({"count": _INT, "n": _INT, **stats}, "applied delays, s (null when none)")
+    out = _obj({"count": _INT, "n": _INT, **stats}, "applied delays, s (null when none)")
+    # added within version 2 (a report map: additive), so not required: absent means exact, as every summary was before
+    out["properties"]["method"] = _d({"enum": ["exact", "histogram"]}, "how the summary was made: exact (every delay, sorted), or, in a live status past 16,384 delays, a fixed-resolution histogram's")
+    out["properties"]["resolution"] = _d(_NUM, "histogram only: the relative bound on every percentile's error (1/512)")
+    return out
 
 
 def _direction() -> dict[str, Any]:
