@@ -355,7 +355,7 @@ class DelayHistogram:
     __slots__ = ("counts", "n", "mean", "m2", "min", "max")
 
     def __init__(self) -> None:
-        self.counts = np.zeros(self.BUCKETS, dtype=np.int64)
+        self.counts = array("q", bytes(8 * self.BUCKETS))  # an array, not numpy: a Python increment is half the cost
         self.n = 0
         self.mean = 0.0
         self.m2 = 0.0
@@ -367,13 +367,11 @@ class DelayHistogram:
         """The bucket index of a delay ``d >= 0`` (a NaN or a negative goes to the last bucket)."""
         if d == 0.0:
             return 0
-        if not d > 0.0:
+        if not 0.0 < d < math.ldexp(1.0, cls.E_MAX):  # >= 2**E_MAX, inf, NaN, negative
             return cls.BUCKETS - 1
         m, e = math.frexp(d)  # d = m * 2**e, m in [0.5, 1): the octave [2**(e-1), 2**e)
         if e <= cls.E_MIN:
             return 1
-        if e > cls.E_MAX:
-            return cls.BUCKETS - 1
         return 2 + (e - cls.E_MIN - 1) * cls.SUB + int((m - 0.5) * (2 * cls.SUB))
 
     @classmethod
@@ -390,8 +388,13 @@ class DelayHistogram:
         return base * (1.0 + j / cls.SUB), base * (1.0 + (j + 1) / cls.SUB)
 
     def add(self, d: float) -> None:
-        """Count one delay (s)."""
-        self.counts[self.bucket(d)] += 1
+        """Count one delay (s). :meth:`bucket`, inlined: this runs for every delivery."""
+        if 0.0 < d < _H_TOP:
+            m, e = _frexp(d)
+            b = 1 if e <= _H_EMIN else _H_BASE + e * _H_SUB + int((m - 0.5) * _H_SUB2)
+        else:
+            b = 0 if d == 0.0 else _H_LAST
+        self.counts[b] += 1
         self.n += 1
         delta = d - self.mean
         self.mean += delta / self.n
@@ -417,7 +420,7 @@ class DelayHistogram:
         head = {"count": self.n, "method": self.METHOD, "resolution": self.RESOLUTION}
         if self.n == 0:
             return {**head, "n": 0, "mean": None, "std": None, "min": None, **{k: None for k in keys}, "max": None}
-        cum = np.cumsum(self.counts)
+        cum = np.cumsum(np.frombuffer(self.counts, dtype=np.int64))
         stats = {r: self.order_statistic(r, cum) for lo, hi, _g, _v in percentile_ranks(self.n, percentiles) for r in (lo, hi)}
         qs = [lerp(stats[lo], stats[hi], g) for lo, hi, g, _v in percentile_ranks(self.n, percentiles)]
         return {
@@ -455,3 +458,9 @@ def parse_duration(text: str) -> float:
     if not math.isfinite(value) or value < 0.0:
         raise ValueError(f"invalid duration {text!r}: must be finite and >= 0")
     return value
+
+
+_frexp = math.frexp
+_H_SUB, _H_SUB2 = DelayHistogram.SUB, 2 * DelayHistogram.SUB
+_H_EMIN, _H_TOP, _H_LAST = DelayHistogram.E_MIN, math.ldexp(1.0, DelayHistogram.E_MAX), DelayHistogram.BUCKETS - 1
+_H_BASE = 2 - (DelayHistogram.E_MIN + 1) * DelayHistogram.SUB  # bucket of octave e, part j: _H_BASE + e * SUB + j

@@ -64,7 +64,7 @@ def test_a_queue_with_a_spilling_column_keeps_bounded_memory() -> None:
     _feed(queue, 20_000)
     assert len(queue.delays) == queue.delivered == 20_000
     assert len(queue.delays.buf) < SMALL_SPILL // 8 and queue.delays.spilled_rows > 19_000  # what stays in memory is one spill's worth
-    assert queue.live.counts.size == DelayHistogram.BUCKETS  # fixed, whatever was fed
+    assert len(queue.live.counts) == DelayHistogram.BUCKETS  # fixed, whatever was fed
     assert queue.stats()["delay"] == fast_delay_summary(np.asarray(queue.delays.values()))
 
 
@@ -107,6 +107,18 @@ def test_the_histogram_summary_is_within_its_resolution_of_the_exact_one(values:
         assert abs(live[key] - exact[key]) <= _bound(exact[key]), key
     assert live["mean"] == pytest.approx(exact["mean"], rel=1e-9, abs=1e-12)
     assert live["std"] == pytest.approx(exact["std"], rel=1e-6, abs=1e-9 * max(1.0, exact["max"]))
+
+
+@given(st.one_of(st.floats(min_value=0.0, allow_nan=False), st.sampled_from([0.0, 2.0**-21, 2.0**-20, 2.0**-19, 0.05, 2.0**13, 2.0**14, 2.0**15, math.inf])))
+def test_every_delay_is_counted_in_the_bucket_whose_edges_hold_it(d: float) -> None:
+    h = DelayHistogram()
+    h.add(d)
+    [b] = [i for i, c in enumerate(h.counts) if c]
+    assert b == DelayHistogram.bucket(d)  # add() inlines bucket()
+    lo, hi = DelayHistogram.edges(b)
+    assert lo <= d < hi or d == lo == hi == 0.0 or (b == DelayHistogram.BUCKETS - 1 and d == hi == math.inf)
+    if 2 <= b < DelayHistogram.BUCKETS - 1:
+        assert (hi - lo) <= DelayHistogram.RESOLUTION * d  # the stated resolution
 
 
 def test_a_constant_delay_is_reported_exactly_by_the_histogram() -> None:
