@@ -268,7 +268,8 @@ def test_signal_to_plant_writes_its_status_and_the_controller_reports_it(signum,
     assert ctrl.wait(HANG) == 1, ctrl.stderr()
     final = json.loads(status_out.read_text())
     assert final["stop_reason"] == f"{signum.name} received" and final["counters"]["applied"] >= 10
-    assert len(final["delays"]["cmd"]) == final["latency"]["cmd"]["delivered"]
+    cmd = final["latency"]["cmd"]  # every delivered command's delay is in the exact summary (no raw delays: bounded size)
+    assert cmd["delay"]["method"] == "exact" and cmd["delay"]["count"] == cmd["delivered"] >= 10 and "delays" not in final
     res = json.loads(out.read_text())
     assert res["status"] == "failed" and "plant lost" in res["reason"]
     no_traceback(plant.stderr(), ctrl.stderr())
