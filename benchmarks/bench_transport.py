@@ -460,6 +460,78 @@ def odometry_freshness(duration: float, rounds: int, log=print, workdir: Path | 
     return {"duration_s": duration, "rounds": rounds, "summary": summary, "cpu_ratio_1kHz_over_20Hz": float(np.median([a["cpu_s"] / b["cpu_s"] for a, b in zip(rows[1000.0], rows[20.0])])), "per_round": {f"{k:g}Hz": v for k, v in rows.items()}}
 
 
+def spin_and_callbacks(rounds: int, seconds: float, log=print) -> dict[str, Any]:
+    """What the scheduler's spin costs the other threads of its process, side by side.
+
+    In this process: the main thread runs a 20 Hz ``DeadlineScheduler`` (1 ms spin, ~0.1 ms of
+    work a tick) and a second thread wakes every 0.5 ms (``Event.wait``, as a Zenoh callback
+    would want the GIL for each 1 kHz odometry message) and records how late it got to run.
+    Reported: that lateness for the wake-ups inside a spin window (the last 1 ms before a tick),
+    with a spin that holds the GIL (``relax`` a no-op, the old scheduler), one that calls
+    ``time.sleep(0)`` and one that calls ``os.sched_yield()`` (the default) on every turn, and
+    the ticks' own lateness. Each round runs all three, order reversed every other round;
+    medians over rounds. Switch interval 1 ms, timer slack 1 ns,
+    as in the controller process.
+    """
+    import sys
+    import threading
+
+    from snpid.plant_sim.node import fine_timer_slack
+    from snpid.service.scheduler import DeadlineScheduler
+
+    def one(relax: Any) -> dict[str, float]:
+        stop, woke, ticks, deadlines = threading.Event(), [], [], []
+
+        def waker() -> None:
+            fine_timer_slack()  # per thread
+            t0, k, ev = time.monotonic(), 1, threading.Event()
+            while not stop.is_set():
+                due = t0 + k * 0.0005  # 2 kHz: two wake-ups in every spin window, whatever the phase
+                left = due - time.monotonic()
+                if left > 0:
+                    ev.wait(left)
+                woke.append((due, time.monotonic() - due))
+                k += 1
+
+        th = threading.Thread(target=waker)
+        th.start()
+        sched = DeadlineScheduler(0.05, start=time.monotonic() + 0.05, relax=relax)
+        for _ in range(int(seconds / 0.05)):
+            _k, deadline, now = sched.wait()
+            ticks.append(now - deadline)
+            deadlines.append(deadline)
+            x = 0
+            for i in range(3000):  # a tick's work
+                x += i
+        stop.set()
+        th.join()
+        d = np.array(deadlines)
+        due = np.array([a for a, _ in woke])
+        late = np.array([b for _, b in woke])
+        nxt = np.searchsorted(d, due)
+        has = nxt < d.size
+        inside = np.zeros(due.size, bool)
+        inside[has] = (d[nxt[has]] - due[has]) < 0.00095
+        w = late[inside] * 1e3
+        return {"wakeups_in_spin": int(w.size), "in_spin_p50_ms": float(np.percentile(w, 50)), "in_spin_p99_ms": float(np.percentile(w, 99)), "tick_late_p50_ms": float(np.percentile(ticks, 50)) * 1e3, "tick_late_p99_ms": float(np.percentile(ticks, 99)) * 1e3}
+
+    old_interval = sys.getswitchinterval()
+    sys.setswitchinterval(0.001)
+    fine_timer_slack()
+    import os
+
+    variants = [("holds the GIL (the old spin)", lambda: None), ("`time.sleep(0)` every turn", lambda: time.sleep(0)), ("`os.sched_yield()` every turn (the default)", os.sched_yield)]
+    rows: dict[str, list[dict[str, float]]] = {name: [] for name, _ in variants}
+    try:
+        for r in range(rounds):
+            for name, relax in variants if r % 2 else variants[::-1]:
+                rows[name].append(one(relax))
+    finally:
+        sys.setswitchinterval(old_interval)
+    log(f"  spin vs callbacks: {rounds} rounds of {seconds:g} s each way")
+    return {"rounds": rounds, "seconds": seconds, "summary": {name: {k: float(np.median([x[k] for x in v])) for k in v[0]} for name, v in rows.items()}, "per_round": rows}
+
+
 def run(quick: bool = False, log=print, workdir: Path | None = None) -> dict[str, Any]:
     duration = 10.0 if quick else 60.0
     log(f"  transport: plant with {INJECTED * 1e3:g} ms each way, commands at 20 Hz for {duration:g} s")
@@ -472,4 +544,5 @@ def run(quick: bool = False, log=print, workdir: Path | None = None) -> dict[str
     bare = lockstep_against_bare(rounds, steps, log, workdir)
     log("  lockstep vs bare round trip done")
     lock = lockstep_throughput(40.0 if quick else 200.0, log, workdir)
-    return {"method": {"added_delay_duration_s": duration, "lockstep_duration_s": 40.0 if quick else 200.0, "lockstep_vs_bare": {"rounds": rounds, "steps": steps}}, "added_delay": added, "added_delay_20hz": added_20, "odometry_freshness": fresh, "lockstep_vs_bare": bare, "lockstep": lock}
+    spin = spin_and_callbacks(2 if quick else 6, 2.0 if quick else 5.0, log)
+    return {"spin_and_callbacks": spin, "method": {"added_delay_duration_s": duration, "lockstep_duration_s": 40.0 if quick else 200.0, "lockstep_vs_bare": {"rounds": rounds, "steps": steps}}, "added_delay": added, "added_delay_20hz": added_20, "odometry_freshness": fresh, "lockstep_vs_bare": bare, "lockstep": lock}

@@ -193,6 +193,13 @@ def transport_lines(s: dict[str, Any]) -> list[str]:
                 f"75 % needs W + O ≤ R / 3 ({lb['bare_rtt_p50_us'] / 3:.0f} µs here). The same work in a tight loop costs {lb.get('step_work_tight_loop_p50_us', math.nan):.0f} µs; between round trips it takes {lb['step_work_p50_us'] / lb.get('step_work_tight_loop_p50_us', math.nan):.1f}× that (cold caches shared with Zenoh's threads and the other process, we believe; not measured further).",
             ]
         out += ["", f"A `getBasePosition`-style query per real-time tick instead of the 1 kHz stream would cost one such round trip per tick before the command could go out (p50 {lb['bare_rtt_p50_us']:.0f} µs here, more under load) and, with an injected odometry delay d, d more: at d ≥ one period the tick could not wait for it, so its data would be a period old again. The stream costs CPU instead (above) and keeps the command on its deadline."]
+    sc = s.get("spin_and_callbacks")
+    if sc:
+        out += ["", f"The scheduler's spin and the other threads of its process ({sc['rounds']} rounds of {sc['seconds']:g} s each way, alternating; medians): a thread that wakes every 1 ms, as a Zenoh callback for 1 kHz odometry wants the GIL, and how late it runs when it wakes inside a spin window (the last 1 ms before a 20 Hz tick):", ""]
+        out += _table(
+            ["spin", "wake-ups in a spin window, late p50 ms", "p99 ms", "tick lateness p50 ms", "p99 ms"],
+            [[name, _f(v["in_spin_p50_ms"], "{:.3f}"), _f(v["in_spin_p99_ms"], "{:.3f}"), _f(v["tick_late_p50_ms"], "{:.3f}"), _f(v["tick_late_p99_ms"], "{:.3f}")] for name, v in sc["summary"].items()],
+        )
     lk = s["lockstep"]
     a_ = lk["node_in_this_process"]
     b_ = lk["run_networked"]

@@ -7,7 +7,13 @@ tick's time and lateness to the loop, so nothing patches a record afterwards.
 :class:`DeadlineScheduler` (real time): deadline ``k`` is ``start + k * period``, computed from
 ``k`` (not accumulated), so the rate never drifts. ``time.sleep`` wakes 0.1-0.2 ms late on these
 machines, so the scheduler sleeps until ``spin`` seconds before the deadline and then spins (see
-``../shared/dependency-notes.md``). A tick that starts more than one period late skips the
+``../shared/dependency-notes.md``), yielding on every turn (``os.sched_yield``, which releases
+the GIL): a spin that held it kept Zenoh's callbacks waiting for up to the switch interval
+(1 ms), so odometry that arrived in the last millisecond before a tick missed the tick.
+``time.sleep(0)`` releases the GIL too, but the spinning thread takes it straight back
+(benchmarks, transport section, "the scheduler's spin": another thread woken inside a spin
+window ran p50 0.79 ms late with a holding spin, 0.72 ms with ``sleep(0)``, 0.03 ms with
+``sched_yield``; the tick's own lateness p50 stayed ~1 µs). A tick that starts more than one period late skips the
 deadlines it missed instead of bursting to catch up, and counts them: the robot wants the newest
 command, not a backlog.
 
@@ -18,10 +24,14 @@ advances to the next tick's time when it is stepped.
 from __future__ import annotations
 
 import math
+import os
 import time
 from typing import Callable, Iterator, NamedTuple
 
 from snpid.protocol.stats import distribution
+
+# the spin's turn: give the GIL and the core to whoever waits (a Zenoh callback), then spin on
+_yield: Callable[[], None] = getattr(os, "sched_yield", None) or (lambda: time.sleep(0))
 
 
 class Tick(NamedTuple):
@@ -82,6 +92,9 @@ class DeadlineScheduler:
         Sleep until this long before the deadline, then busy-wait (s). 0 = sleep only.
     clock, sleep : callables
         ``time.monotonic`` and ``time.sleep``; injectable for tests of the logic.
+    relax : callable
+        Called on every turn of the spin: lets other threads take the GIL (default
+        :func:`os.sched_yield`; ``time.sleep(0)`` where there is none).
     """
 
     def __init__(
@@ -91,11 +104,13 @@ class DeadlineScheduler:
         spin: float = 0.001,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
+        relax: Callable[[], None] | None = None,
     ) -> None:
         _check_period(period)
         self.period = period
         self.clock = clock
         self.sleep = sleep
+        self.relax = relax if relax is not None else _yield
         self.spin = max(0.0, spin)
         self.start = clock() if start is None else start
         self.k = 0
@@ -118,7 +133,9 @@ class DeadlineScheduler:
             if coarse > 0:
                 self.sleep(coarse)
             now = self.clock()
+            relax = self.relax
             while now < deadline:
+                relax()
                 now = self.clock()
         late = now - deadline
         self.behind = late

@@ -232,6 +232,18 @@ def test_deadlines_are_absolute_and_do_not_drift() -> None:
     assert max(sched.lateness) < 0.0005
 
 
+def test_the_spin_lets_other_threads_in_on_every_turn() -> None:
+    # a spin that held the GIL kept Zenoh's callbacks (the odometry) waiting until the tick
+    clock = FakeClock()
+    turns = []
+    sched = DeadlineScheduler(0.05, start=100.0, spin=0.001, clock=clock, sleep=clock.sleep, relax=lambda: turns.append(clock.now))
+    clock.now = 99.9995  # inside the spin window of deadline 0: no sleep, only the spin
+    k, deadline, now = sched.wait()
+    assert k == 0 and now >= deadline
+    assert len(turns) >= 400  # 1 µs a clock reading: one relax per turn of the 0.5 ms spin
+    assert all(t < deadline for t in turns)
+
+
 def test_a_long_stall_skips_missed_deadlines_and_counts_them() -> None:
     clock = FakeClock()
     sched = DeadlineScheduler(0.05, start=100.0, spin=0.0, clock=clock, sleep=clock.sleep)
