@@ -195,7 +195,7 @@ def transport_lines(s: dict[str, Any]) -> list[str]:
         out += ["", f"A `getBasePosition`-style query per real-time tick instead of the 1 kHz stream would cost one such round trip per tick before the command could go out (p50 {lb['bare_rtt_p50_us']:.0f} µs here, more under load) and, with an injected odometry delay d, d more: at d ≥ one period the tick could not wait for it, so its data would be a period old again. The stream costs CPU instead (above) and keeps the command on its deadline."]
     sc = s.get("spin_and_callbacks")
     if sc:
-        out += ["", f"The scheduler's spin and the other threads of its process ({sc['rounds']} rounds of {sc['seconds']:g} s each way, alternating; medians): a thread that wakes every 1 ms, as a Zenoh callback for 1 kHz odometry wants the GIL, and how late it runs when it wakes inside a spin window (the last 1 ms before a 20 Hz tick):", ""]
+        out += ["", f"The scheduler's spin and the other threads of its process ({sc['rounds']} rounds of {sc['seconds']:g} s each way, alternating; medians): a thread that wakes every 0.5 ms, as a Zenoh callback for each 1 kHz odometry message wants the GIL, and how late it runs when it wakes inside a spin window (the last 1 ms before a 20 Hz tick):", ""]
         out += _table(
             ["spin", "wake-ups in a spin window, late p50 ms", "p99 ms", "tick lateness p50 ms", "p99 ms"],
             [[name, _f(v["in_spin_p50_ms"], "{:.3f}"), _f(v["in_spin_p99_ms"], "{:.3f}"), _f(v["tick_late_p50_ms"], "{:.3f}"), _f(v["tick_late_p99_ms"], "{:.3f}")] for name, v in sc["summary"].items()],
@@ -234,7 +234,7 @@ def recording_lines(s: dict[str, Any]) -> list[str]:
 
 def memory_lines(s: dict[str, Any]) -> list[str]:
     mem = s["memory"]
-    out = [f"RSS sampled every second over the {s['method']['duration_s']:g} s real-time run (the controller's per-tick results and the plant's delay list grow by design).", ""]
+    out = [f"RSS sampled every second over the {s['method']['duration_s']:g} s real-time run (the controller's per-tick results grow by design, spilled to a file every 256 KiB; the plant's applied delays likewise).", ""]
     rows = []
     for name in ("controller", "plant"):
         v = mem.get(name, {})
