@@ -190,6 +190,7 @@ def run_networked(
     timed_out = False
     plant_early: str | None = None  # why the run failed on the plant's side, when the controller could not say
     try:
+        plant_started = time.monotonic()
         plant = Child("plant", plant_argv(popts, status_out=status_path), stderr=stderr)
         controller = Child("controller", controller_argv(copts, None, results_path, rerun, rerun_url, rrd, default_rrd), stderr=stderr)
         deadline = time.monotonic() + budget
@@ -220,9 +221,10 @@ def run_networked(
                 plant.proc.wait(timeout=5.0)
             except subprocess.TimeoutExpired:
                 pass
-        for child in (controller, plant):
-            if child is not None:
-                child.stop(timeout=5.0)
+        if controller is not None:
+            controller.stop(timeout=5.0)
+        if plant is not None:  # it writes its exact delay summaries as it exits: time to sort them all
+            plant.stop(timeout=plant_stop_timeout(time.monotonic() - plant_started, popts.resolved_odom_rate))
         for sig, handler in previous.items():
             signals.signal(sig, handler)
 
@@ -265,6 +267,15 @@ def run_networked(
         results["reason"] = f"{results.get('reason') or results.get('status')} (the processes' files are kept in {workdir})"
     results["processes"] = {"controller_exit": ctrl_code, "plant_exit": plant.proc.returncode if plant is not None else None, "plant": id_text(run_id), "endpoint": endpoint, "port": _port_of(endpoint), "workdir": kept}
     return results, exit_code(results)
+
+
+def plant_stop_timeout(elapsed: float, odom_rate: float, base: float = 5.0) -> float:
+    """How long (s) a plant that ran ``elapsed`` seconds gets to exit after SIGTERM before it is
+    killed: ``base`` plus 0.1 µs for every delay it may have applied (odometry at ``odom_rate``
+    and commands at up to 1 kHz), the time to read its spilled delays back and sort them for
+    ``--status-out`` (measured 52 ns a delay: ``bench_memory.py --plant-delays``). At 1 kHz a
+    24-hour run gets 22 s, not 5 s, so its exact summaries and final counters are not lost."""
+    return base + max(0.0, elapsed) * (odom_rate + 1000.0) * 1e-7
 
 
 def _exact_delays(applied: Any) -> bool:

@@ -174,3 +174,16 @@ def test_the_node_keeps_applied_delays_in_bounded_memory_and_status_out_does_not
         assert abs(live[key] - exact[key]) <= _bound(exact[key])
     size_short, size_long = (len(json.dumps(s, default=str)) for s in (final_short, final_long))
     assert abs(size_long - size_short) < 200, (size_short, size_long)  # 400 times the deliveries, the same few KB
+
+
+def test_the_launcher_gives_a_long_running_plant_time_to_write_its_exact_summaries():
+    # the exact summaries are made at exit from every spilled delay; a fixed 5 s before SIGKILL
+    # would lose them (and the plant's final counters) after a day at 1 kHz
+    from snpid.cli.launch import plant_stop_timeout
+
+    assert plant_stop_timeout(0.0, 1000.0) == 5.0
+    assert plant_stop_timeout(-1.0, 1000.0) == 5.0  # a clock that went nowhere
+    day = plant_stop_timeout(86_400.0, 1000.0)
+    deliveries = 86_400.0 * 2000.0  # odometry at 1 kHz and commands at up to 1 kHz
+    assert day - 5.0 >= deliveries * 52e-9  # the measured read-back-and-sort cost a delay, with margin
+    assert plant_stop_timeout(600.0, 20.0) < plant_stop_timeout(600.0, 1000.0) < plant_stop_timeout(6000.0, 1000.0)
