@@ -260,9 +260,9 @@ def _plain(obj: Any) -> Any:
     return obj
 
 
-def fast_delay_summary(delays: np.ndarray) -> dict[str, float | int | None]:
-    """The plant's applied-delay summary (``DeliveryQueue.stats()["delay"]``) of an array, without a Python loop per value."""
-    return exact_delay_summary(np.asarray(delays, dtype=float))
+# The plant's applied-delay summary (``DeliveryQueue.stats()["delay"]``) of an array, without a
+# Python loop per value: the plant's own function, under the name this module has exported.
+fast_delay_summary = exact_delay_summary
 
 
 def delay_summaries(delays: np.ndarray, counts: np.ndarray) -> list[dict[str, float | int | None]]:
