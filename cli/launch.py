@@ -64,6 +64,7 @@ class Child:
     def __init__(self, name: str, argv: list[str], stderr: Any = None) -> None:
         self.name = name
         self.argv = argv
+        self.started = time.monotonic()
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
         self.proc = subprocess.Popen(_die_with_launcher(argv), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=stderr, start_new_session=True, env=env)
@@ -190,7 +191,6 @@ def run_networked(
     timed_out = False
     plant_early: str | None = None  # why the run failed on the plant's side, when the controller could not say
     try:
-        plant_started = time.monotonic()
         plant = Child("plant", plant_argv(popts, status_out=status_path), stderr=stderr)
         controller = Child("controller", controller_argv(copts, None, results_path, rerun, rerun_url, rrd, default_rrd), stderr=stderr)
         deadline = time.monotonic() + budget
@@ -224,7 +224,7 @@ def run_networked(
         if controller is not None:
             controller.stop(timeout=5.0)
         if plant is not None:  # it writes its exact delay summaries as it exits: time to sort them all
-            plant.stop(timeout=plant_stop_timeout(time.monotonic() - plant_started, popts.resolved_odom_rate))
+            plant.stop(timeout=plant_stop_timeout(time.monotonic() - plant.started, popts.resolved_odom_rate))
         for sig, handler in previous.items():
             signals.signal(sig, handler)
 
