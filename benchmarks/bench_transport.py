@@ -186,34 +186,20 @@ def added_delay(duration: float, log=print, workdir: Path | None = None, odom_ra
 
 
 def lockstep_throughput(duration: float, log=print, workdir: Path | None = None) -> dict[str, Any]:
-    from snpid.protocol.session import free_port
     from snpid.cli.harness import simulate
-    from snpid.cli.launch import Child, plant_argv, run_networked
+    from snpid.cli.launch import run_networked
     from snpid.plant_sim.options import PlantOptions
-    from snpid.service.node import ControllerNode
     from snpid.service.options import ControllerOptions
 
     work = Path(workdir or tempfile.mkdtemp(prefix="snpid-bench-lockstep-"))
     out: dict[str, Any] = {}
     # (a) ControllerNode here, plant child
-    port = free_port()
-    popts = PlantOptions(mode="lockstep", geometry="paper-sim", log_level="warning")
-    plant_log = open(work / "plant-lockstep.log", "wb")
-    plant = Child("plant", plant_argv(popts, port), stderr=plant_log)
-    stamps: list[float] = []
-    logging.getLogger("snpid.controller").setLevel(logging.WARNING)
-    try:
-        copts = ControllerOptions(scenario="sinusoid", controller="ekf-snpid", mode="lockstep", duration=duration, port=port, startup_timeout=30.0)
-        node = ControllerNode(copts, on_tick=lambda rec: stamps.append(time.perf_counter()))
-        res = node.run()
-    finally:
-        plant.stop(timeout=10.0)
-        plant_log.close()
-    iv = np.diff(stamps) if len(stamps) > 1 else np.array([])
+    iv_list, _calls, status = lockstep_step_intervals(int(round(duration / 0.05)), work, time_calls=False)
+    iv = np.array(iv_list)
     out["node_in_this_process"] = {
-        "status": res.get("status"),
-        "ticks": len(stamps),
-        "ticks_per_s": (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 1 else None,
+        "status": status,
+        "ticks": int(iv.size + 1) if iv.size else 0,
+        "ticks_per_s": iv.size / float(iv.sum()) if iv.size else None,
         "ticks_per_s_median_interval": 1.0 / float(np.median(iv)) if iv.size else None,
         "tick_interval_us": {k: (v * 1e6 if isinstance(v, float) else v) for k, v in dist(iv).items()},
     }
@@ -327,11 +313,12 @@ def bare_round_trips(n: int, workdir: Path, work: Any = None) -> tuple[list[floa
         child.wait(10)
 
 
-def lockstep_step_intervals(steps: int, workdir: Path) -> tuple[list[float], list[float], str]:
+def lockstep_step_intervals(steps: int, workdir: Path, time_calls: bool = True) -> tuple[list[float], list[float], str]:
     """The tick intervals (s) of a real ``ControllerNode`` (EKF-SNPID, ``sinusoid``) in this
     process stepping a lockstep plant child ``steps`` times, the duration of each step call
     (the link's ``sim/step`` query from encoding the request to the decoded reply: the round
-    trip plus the plant's handling plus this side's codecs), and the run's status."""
+    trip plus the plant's handling plus this side's codecs; empty without ``time_calls``),
+    and the run's status."""
     from snpid.cli.launch import Child, plant_argv
     from snpid.plant_sim.options import PlantOptions
     from snpid.protocol.session import free_port
@@ -356,7 +343,8 @@ def lockstep_step_intervals(steps: int, workdir: Path) -> tuple[list[float], lis
         logging.getLogger("snpid.controller").setLevel(logging.WARNING)
         try:
             copts = ControllerOptions(scenario="sinusoid", controller="ekf-snpid", mode="lockstep", duration=steps * 0.05, port=port, startup_timeout=30.0)
-            links.LockstepZenohLink._step_over_zenoh = timed  # type: ignore[method-assign]
+            if time_calls:
+                links.LockstepZenohLink._step_over_zenoh = timed  # type: ignore[method-assign]
             try:
                 res = ControllerNode(copts, on_tick=lambda rec: stamps.append(time.perf_counter())).run()
             finally:
