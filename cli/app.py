@@ -469,27 +469,27 @@ def _stop_on_signals() -> tuple[Any, Any]:
     """SIGINT/SIGTERM set an event (the work stops between runs) instead of raising; a second signal raises KeyboardInterrupt.
 
     Returns the event (its ``reason`` attribute names the signal) and the function that restores the handlers.
+    The event is set on ``protocol.signals``' watcher thread, not in the handler (where ``Event.set`` can deadlock).
     """
     import signal as signals
     import threading
 
+    from snpid.protocol.signals import stop_on_signals
+
     stop = threading.Event()
     stop.reason = None  # type: ignore[attr-defined]
 
-    def on_signal(signum: int, _frame: Any) -> None:
-        if stop.is_set():
-            raise KeyboardInterrupt
-        stop.reason = f"{signals.Signals(signum).name} received"  # type: ignore[attr-defined]
-        stop.set()
+    def on_signal(signum: int) -> None:
+        if not stop.is_set():
+            stop.reason = f"{signals.Signals(signum).name} received"  # type: ignore[attr-defined]
+            stop.set()
 
-    previous = {}
+    def again(_signum: int) -> None:
+        raise KeyboardInterrupt
+
+    restore: Any = lambda: None  # noqa: E731
     if threading.current_thread() is threading.main_thread():
-        previous = {sig: signals.signal(sig, on_signal) for sig in (signals.SIGINT, signals.SIGTERM)}
-
-    def restore() -> None:
-        for sig, handler in previous.items():
-            signals.signal(sig, handler)
-
+        restore = stop_on_signals(on_signal, again=again)
     return stop, restore
 
 

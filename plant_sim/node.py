@@ -58,7 +58,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from snpid.protocol import messages as msg
 from snpid.protocol import zenoh_log
@@ -68,6 +68,7 @@ from snpid.protocol.outputs import OutputError, write_or_keep, write_output
 from snpid.protocol.ratelimit import RateLimitedLog
 from snpid.protocol.samples import spilling_columns
 from snpid.protocol.session import SWITCH_INTERVAL, bound_endpoints, endpoint
+from snpid.protocol.signals import stop_on_signals
 
 from .latency import DelayHistogram
 from .options import PLANT_OPTIONS, PLANT_PROCESS_OPTIONS, PLANT_SESSION_OPTIONS, PlantOptions, build_plant, plant_options
@@ -182,7 +183,7 @@ class PlantNode:
         return callback
 
     def request_stop(self, reason: str) -> None:
-        """Ask the main loop to stop (signal-handler safe)."""
+        """Ask the main loop to stop (from any thread; not from a signal handler: it sets Events, see ``protocol.signals``)."""
         if self.stop_reason is None:
             self.stop_reason = reason
         self._stop.set()
@@ -520,16 +521,12 @@ def run_plant(options: PlantOptions, stop_event: threading.Event | None = None) 
     0 after a clean stop, 1 if the Zenoh session could not be opened or the loop failed, 3 if the status could not be written.
     """
     node = PlantNode(options, stop_event)
-    previous: dict[int, Any] = {}
+    restore_signals: Callable[[], None] | None = None
     if threading.current_thread() is threading.main_thread():  # this process is the plant's
         sys.setswitchinterval(SWITCH_INTERVAL)  # the odometry's thread gets the GIL back soon from the callbacks
         fine_timer_slack()
-
-        def on_signal(signum: int, _frame: Any) -> None:
-            node.request_stop(f"{signal.Signals(signum).name} received")
-
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, on_signal)
+        # not node.request_stop in the handler: it sets Events whose lock the main loop may hold (protocol.signals)
+        restore_signals = stop_on_signals(lambda signum: node.request_stop(f"{signal.Signals(signum).name} received"))
     code = 0
     try:
         try:
@@ -559,8 +556,8 @@ def run_plant(options: PlantOptions, stop_event: threading.Event | None = None) 
                     code = 3
             session.close()
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        if restore_signals is not None:
+            restore_signals()
     return code
 
 

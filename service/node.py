@@ -41,6 +41,7 @@ from snpid.protocol import zenoh_log
 from snpid.protocol.keys import Keys, id_text, new_id, parse_id
 from snpid.protocol.samples import spilling_columns
 from snpid.protocol.session import SWITCH_INTERVAL, SessionConfig, endpoint, open_session
+from snpid.protocol.signals import stop_on_signals
 from snpid.service.controllers import ControllerFault
 from snpid.service.driver import PlantLost, RunFailure, StartupTimeout, drive
 from snpid.service.links import LockstepZenohLink, RealtimeZenohLink, ZenohLink
@@ -267,12 +268,11 @@ def install_signal_handlers(node: ControllerNode) -> None:
     zenoh_log.install(node.options.zenoh_config)  # issue 18
     sys.setswitchinterval(SWITCH_INTERVAL)  # the tick gets the GIL back soon from Zenoh's callbacks, as in the plant
 
-    def handler(signum: int, _frame: Any) -> None:
+    def on_signal(signum: int) -> None:  # on protocol.signals' watcher thread: Event.set in a handler can deadlock
         node.stop_reason = f"{signal.Signals(signum).name} received"
         node.stop.set()
 
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+    stop_on_signals(on_signal)  # for the life of the process
 
 
 __all__ = ["ControllerNode", "PlantLost", "StartupTimeout", "install_signal_handlers", "exit_code"]
