@@ -304,6 +304,17 @@ def render(report: dict[str, Any]) -> str:
     if report.get("targets"):
         lines += ["## Targets", ""] + targets_lines(report["targets"]) + [""]
     sections = report.get("sections", {})
+    earlier = {k: v["run"] for k, v in sections.items() if isinstance(v.get("run"), dict) and v["run"].get("started") != report.get("started")}
+    if earlier:
+        lines += ["Sections carried over from earlier runs (this run did not measure them; each says which run did): " + ", ".join(f"`{k}` ({r.get('started')})" for k, r in earlier.items()), ""]
+
+    def measured_in(key: str) -> list[str]:
+        r = earlier.get(key)
+        if r is None:
+            return []
+        load = r.get("loadavg_start")
+        return [f"*Carried over: measured by `{r.get('command')}` ({'quick' if r.get('quick') else 'full'} run) at {r.get('started')} on {r.get('cpu')}" + (f", load average at its start {tuple(round(x, 2) for x in load)}" if load else "") + ".*", ""]
+
     for key, title, fn in (
         ("step", "1. Controller step cost", step_lines),
         ("sim", "2. Simulation throughput", sim_lines),
@@ -316,7 +327,7 @@ def render(report: dict[str, Any]) -> str:
         ("flood", "7. Flood", flood_lines),
     ):
         if key in sections and "error" not in sections[key]:
-            lines += [f"## {title}", ""] + fn(sections[key]) + [""]
+            lines += [f"## {title}", ""] + measured_in(key) + fn(sections[key]) + [""]
         elif key in sections:
-            lines += [f"## {title}", "", f"failed: {sections[key]['error']}", ""]
+            lines += [f"## {title}", ""] + measured_in(key) + [f"failed: {sections[key]['error']}", ""]
     return "\n".join(lines) + "\n"

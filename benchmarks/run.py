@@ -33,6 +33,7 @@ import datetime as _dt
 import json
 import math
 import os
+import shutil
 import sys
 import time
 import traceback
@@ -125,6 +126,40 @@ def _targets(sections: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
+def keep_previous(out_dir: Path, log: Any = print) -> dict[str, Any] | None:
+    """Copy an existing ``report.json``/``report.md`` in ``out_dir`` to ``previous/`` (named by
+    the run that wrote them) before this run writes over them, and return the old report (None
+    if there is none or it cannot be read; it is copied all the same). Sections from before
+    sections carried their run get it from the report's header, so a carried section always
+    says when and how it was measured."""
+    old_json, old_md = out_dir / "report.json", out_dir / "report.md"
+    if not old_json.exists() and not old_md.exists():
+        return None
+    try:
+        report = json.loads(old_json.read_text())
+        stamp = str(report.get("started") or "unknown")
+    except (OSError, ValueError):
+        report, stamp = None, "unreadable"
+    keep = out_dir / "previous"
+    keep.mkdir(exist_ok=True)
+    base = "report-" + "".join(c if c.isalnum() or c in "-+" else "-" for c in stamp)
+    for src, ext in ((old_json, "json"), (old_md, "md")):
+        if src.exists():
+            dst, n = keep / f"{base}.{ext}", 1
+            while dst.exists() and dst.read_bytes() != src.read_bytes():
+                dst, n = keep / f"{base}.{n}.{ext}", n + 1
+            shutil.copyfile(src, dst)
+    log(f"the previous report is kept in {keep}/{base}.json")
+    if not isinstance(report, dict):
+        return None
+    m = report.get("machine") or {}
+    header = {"started": report.get("started"), "command": report.get("command"), "quick": report.get("quick"), "cpu": f"{m.get('cpu_model')}, nproc {m.get('nproc')}", "loadavg_start": m.get("loadavg_start")}
+    for sec in report.get("sections", {}).values():
+        if isinstance(sec, dict):
+            sec.setdefault("run", header)
+    return report
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks", description="snpid benchmarks: writes report.json and report.md")
     p.add_argument("--quick", action="store_true", help="short version (~1.5 min): fewer rounds, 20 s loops")
@@ -146,11 +181,23 @@ def main(argv: list[str] | None = None) -> int:
     started = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
     cmd = "python -m benchmarks" + (" --quick" if ns.quick else "") + ("" if ns.out == DEFAULT_OUT else f" --out {ns.out}") + ("" if only == list(SECTIONS) else f" --only {','.join(only)}")
     report: dict[str, Any] = {"schema": "snpid.benchmarks/1", "started": started, "quick": ns.quick, "command": cmd, "machine": machine(), "sections": {}}
+    run_of_this = {"started": started, "command": cmd, "quick": ns.quick, "cpu": f"{report['machine'].get('cpu_model')}, nproc {report['machine'].get('nproc')}", "loadavg_start": report["machine"].get("loadavg_start")}
+    previous = keep_previous(out_dir, log)
+    carried = {name: sec for name, sec in (previous or {}).get("sections", {}).items() if name in SECTIONS and name not in only}
+    for name in SECTIONS:  # a partial run keeps the other sections, each labelled with the run that measured it
+        if name in carried:
+            report["sections"][name] = carried[name]
     t_all = time.monotonic()
 
     def save() -> None:
         report["machine"]["loadavg_end"] = os.getloadavg()
-        report["targets"] = _targets(report["sections"])
+        report["targets"] = []
+        for name, sec in report["sections"].items():  # each target from one section, labelled if carried over
+            run = sec.get("run") or {}
+            for t in _targets({name: sec}):
+                if run.get("started") not in (None, started):
+                    t["measured"] += f" (carried over: {run['started']})"
+                report["targets"].append(t)
         report["wall_s"] = time.monotonic() - t_all
         clean = _clean(report)
         (out_dir / "report.json").write_text(json.dumps(clean, indent=1) + "\n")
@@ -198,11 +245,12 @@ def main(argv: list[str] | None = None) -> int:
             traceback.print_exc()
             res = {"error": f"{type(exc).__name__}: {exc}"}
         res["section_wall_s"] = time.monotonic() - t0
+        res["run"] = run_of_this
         report["sections"][name] = res
         save()
         log(f"[{name}] {res['section_wall_s']:.0f} s")
     log(f"wrote {out_dir / 'report.json'} and {out_dir / 'report.md'} in {time.monotonic() - t_all:.0f} s")
-    return 0 if all("error" not in v for v in report["sections"].values()) else 1
+    return 0 if all("error" not in report["sections"][v] for v in only) else 1
 
 
 if __name__ == "__main__":
