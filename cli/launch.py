@@ -65,6 +65,7 @@ class Child:
         self.name = name
         self.argv = argv
         self.started = time.monotonic()
+        self.killed = False  # SIGKILLed by stop() after it ignored the stop signal: its exit files may be missing
         env = dict(os.environ)
         env.setdefault("PYTHONUNBUFFERED", "1")
         self.proc = subprocess.Popen(_die_with_launcher(argv), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=stderr, start_new_session=True, env=env)
@@ -91,6 +92,7 @@ class Child:
                 self.proc.wait(timeout)
             except subprocess.TimeoutExpired:
                 log.warning("%s (pid %d) ignored %s for %.0f s; killing it", self.name, self.proc.pid, signals.Signals(signum).name, timeout)
+                self.killed = True
                 self.send(signals.SIGKILL)
                 self.proc.wait(5.0)
         return self.proc.returncode
@@ -265,7 +267,7 @@ def run_networked(
         kept = None
     elif own_workdir and results.get("status") == "failed":
         results["reason"] = f"{results.get('reason') or results.get('status')} (the processes' files are kept in {workdir})"
-    results["processes"] = {"controller_exit": ctrl_code, "plant_exit": plant.proc.returncode if plant is not None else None, "plant": id_text(run_id), "endpoint": endpoint, "port": _port_of(endpoint), "workdir": kept}
+    results["processes"] = {"controller_exit": ctrl_code, "plant_exit": plant.proc.returncode if plant is not None else None, "plant": id_text(run_id), "endpoint": endpoint, "port": _port_of(endpoint), "workdir": kept, "killed": [c.name for c in (controller, plant) if c is not None and c.killed]}
     return results, exit_code(results)
 
 

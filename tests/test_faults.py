@@ -301,7 +301,7 @@ def test_controller_sigkilled_inside_snpid_run_still_leaves_results_that_say_why
     res = json.loads(out.read_text())
     assert res == run.json_stdout()
     assert res["status"] == "failed" and res["reason"].startswith("controller exited with code -9 and left no results"), res["reason"]
-    assert res["counters"]["plant_final"]["applied"] >= 10 and res["processes"]["plant_exit"] == 0
+    assert res["counters"]["plant_final"]["applied"] >= 10 and res["processes"]["plant_exit"] == 0 and res["processes"]["killed"] == []
     no_traceback(run.stderr())
     assert children_alive(kids.values()) == []
 

@@ -98,3 +98,18 @@ def test_restore_puts_the_previous_handler_back_and_ends_the_watcher():
         assert not watcher[0].is_alive()
     finally:
         signal.signal(signal.SIGUSR2, old)
+
+
+def test_a_child_that_ignores_sigterm_is_killed_and_says_so(tmp_path):
+    from snpid.cli.launch import Child
+
+    up = tmp_path / "up"
+    child = Child("plant", [sys.executable, "-c", f"import pathlib, signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); pathlib.Path({str(up)!r}).touch(); time.sleep(120)"], stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60.0
+    while not up.exists() and time.monotonic() < deadline:  # past its signal.signal (a SIGTERM before it would simply end it)
+        time.sleep(0.01)
+    assert up.exists()
+    assert child.stop(timeout=2.0) == -signal.SIGKILL
+    assert child.killed
+    polite = Child("plant", [sys.executable, "-c", "import time; time.sleep(120)"], stderr=subprocess.DEVNULL)
+    assert polite.stop(timeout=30.0) == -signal.SIGTERM and not polite.killed
