@@ -22,7 +22,6 @@ from snpid.cli.harness import simulate
 from snpid.cli.batch import simulate_batch
 from snpid.service.controllers import CONTROLLERS
 from snpid.service.options import ControllerOptions
-from snpid.service.scenarios import get_scenario
 
 SCENARIO = "sinusoid"
 

@@ -48,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import dist
+from benchmarks.common import STEAL_QUIET, StealSampler, dist, quiet_mask
 
 INJECTED = 0.020
 
@@ -76,6 +76,7 @@ def added_delay(duration: float, log=print, workdir: Path | None = None, odom_ra
 
     work = Path(workdir or tempfile.mkdtemp(prefix="snpid-bench-transport-"))
     port = free_port()
+    steal = StealSampler(1.0)
     lat = LatencyModel(delay=INJECTED)
     popts = PlantOptions(mode="realtime", cmd_latency=lat, odom_latency=lat, log_level="warning", watchdog=0.0, odom_rate=odom_rate)
     keys = Keys(popts.robot)
@@ -115,16 +116,17 @@ def added_delay(duration: float, log=print, workdir: Path | None = None, odom_ra
                 raise RuntimeError("the plant did not see this session's token within 30 s")
             time.sleep(0.5)  # let the subscriber side settle
             odom.clear()
-            sched = DeadlineScheduler(0.05, start=time.monotonic() + 0.05)
-            steps = int(round(duration / 0.05))
-            while sched.k < steps:
-                k, _d, _now = sched.wait()
-                if k >= steps:
-                    break
-                t = time.monotonic()
-                pub.put(msg.encode(msg.WheelCommand(seq=k, sent=t, wheels=(0.0, 0.0, 0.0, 0.0), session=sid)))
-                sent[k] = t
-            time.sleep(2 * INJECTED + 0.2)
+            with steal:
+                sched = DeadlineScheduler(0.05, start=time.monotonic() + 0.05)
+                steps = int(round(duration / 0.05))
+                while sched.k < steps:
+                    k, _d, _now = sched.wait()
+                    if k >= steps:
+                        break
+                    t = time.monotonic()
+                    pub.put(msg.encode(msg.WheelCommand(seq=k, sent=t, wheels=(0.0, 0.0, 0.0, 0.0), session=sid)))
+                    sent[k] = t
+                time.sleep(2 * INJECTED + 0.2)
             queries_from = time.monotonic()  # odometry after this came while the plant answered status queries
             # query round trip, no injected delay
             for _ in range(50 if duration < 30 else 200):
@@ -148,6 +150,7 @@ def added_delay(duration: float, log=print, workdir: Path | None = None, odom_ra
         except msg.MessageError:
             pass
     cmd_oneway, odom_oneway, odom_publish, odom_transport, rtt, publish_queried = [], [], [], [], [], []
+    t_odom, t_cmd = [], []  # when each was received / sent: which steal window it fell in
     acked: set[int] = set()
     for o, t_rx in decoded:
         if t_rx >= queries_from:  # the plant answering status queries: reported apart
@@ -157,11 +160,16 @@ def added_delay(duration: float, log=print, workdir: Path | None = None, odom_ra
         odom_oneway.append(extra)
         odom_publish.append(o.sent - o.sampled - INJECTED)
         odom_transport.append(t_rx - o.sent)
+        t_odom.append(t_rx)
         if o.cmd_seq >= 0 and o.cmd_seq not in acked and o.cmd_applied is not None and o.cmd_sent is not None and o.cmd_seq in sent:
             acked.add(o.cmd_seq)
             c = o.cmd_applied - o.cmd_sent - INJECTED
             cmd_oneway.append(c)
+            t_cmd.append(o.cmd_sent)
             rtt.append(t_rx - o.cmd_sent - 2 * INJECTED - (o.sampled - o.cmd_applied))
+    windows = steal.windows()
+    q_odom, q_cmd = quiet_mask(t_odom, windows), quiet_mask(t_cmd, windows)
+    shares = [w[2] for w in windows]
     try:
         status = json.loads((work / "plant-transport-status.json").read_text())
         applied = status.get("latency", {})
@@ -181,6 +189,17 @@ def added_delay(duration: float, log=print, workdir: Path | None = None, odom_ra
         "odometry_plant_publish_lag_while_queried_ms": ms(dist(publish_queried)),
         "round_trip_added_ms": ms(dist(rtt)),
         "status_query_rtt_ms": ms(dist(query_rtt)),
+        # the same in the 1-s windows in which the host took < STEAL_QUIET of this machine's CPU time
+        "host_steal": {
+            "windows": len(windows), "quiet_windows": sum(1 for x in shares if x < STEAL_QUIET), "quiet_below": STEAL_QUIET,
+            "share_p50": float(np.median(shares)) if shares else None, "share_max": max(shares) if shares else None,
+            "quiet": {
+                "command_one_way_added_ms": ms(dist(np.asarray(cmd_oneway)[q_cmd])),
+                "odometry_one_way_added_ms": ms(dist(np.asarray(odom_oneway)[q_odom])),
+                "odometry_plant_publish_lag_ms": ms(dist(np.asarray(odom_publish)[q_odom])),
+                "odometry_zenoh_ms": ms(dist(np.asarray(odom_transport)[q_odom])),
+            },
+        },
         "plant_applied_delays": {k: (v.get("delay") if isinstance(v, dict) else v) for k, v in applied.items()} if isinstance(applied, dict) else applied,
     }
 

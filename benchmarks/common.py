@@ -137,3 +137,73 @@ def side_by_side(candidates: dict[str, Timer], rounds: int, seed: int = 0, refer
 
 def now_ns() -> int:
     return time.perf_counter_ns()
+
+
+STEAL_QUIET = 0.01  # a window whose CPU time the hypervisor took < 1 % of counts as an idle host
+
+
+def cpu_ticks() -> tuple[int, int] | None:
+    """(steal, total) jiffies of all CPUs from ``/proc/stat``; None where there is none.
+
+    Steal is the time this virtual machine's CPUs were ready but the host ran something else:
+    on this shared machine it came and went in spells (0 % idle, 20-36 % seen within a minute)
+    and is what made the transport tails swing 5-10x from hour to hour."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+    except OSError:
+        return None
+    if not fields or fields[0] != "cpu" or len(fields) < 9:
+        return None
+    ticks = [int(x) for x in fields[1:9]]  # user nice system idle iowait irq softirq steal (guest time is inside user)
+    return ticks[7], sum(ticks)
+
+
+class StealSampler:
+    """``cpu_ticks`` every ``every`` seconds on a thread, with the monotonic time of each reading.
+
+    ``windows()`` gives (start, end, steal share) per interval between readings."""
+
+    def __init__(self, every: float = 1.0) -> None:
+        import threading
+
+        self.every = every
+        self.readings: list[tuple[float, int, int]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="steal-sampler", daemon=True)
+
+    def _read(self) -> None:
+        got = cpu_ticks()
+        if got is not None:
+            self.readings.append((time.monotonic(), *got))
+
+    def _run(self) -> None:
+        self._read()
+        while not self._stop.wait(self.every):
+            self._read()
+
+    def __enter__(self) -> "StealSampler":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self._stop.set()
+        self._thread.join()
+        self._read()
+
+    def windows(self) -> list[tuple[float, float, float]]:
+        r = self.readings
+        return [(a[0], b[0], (b[1] - a[1]) / (b[2] - a[2]) if b[2] > a[2] else 0.0) for a, b in zip(r, r[1:])]
+
+
+def quiet_mask(times: Sequence[float], windows: Sequence[tuple[float, float, float]], quiet: float = STEAL_QUIET) -> np.ndarray:
+    """True for each time that falls in a window with steal share below ``quiet`` (False outside all windows)."""
+    t = np.asarray(times, dtype=float)
+    if not windows or t.size == 0:
+        return np.zeros(t.size, bool)
+    starts = np.array([w[0] for w in windows])
+    ends = np.array([w[1] for w in windows])
+    ok = np.array([w[2] < quiet for w in windows])
+    i = np.searchsorted(starts, t, side="right") - 1
+    inside = (i >= 0) & (t < ends[np.clip(i, 0, None)])
+    return inside & ok[np.clip(i, 0, None)]

@@ -140,6 +140,18 @@ def _delay_table(a: dict[str, Any], keys: tuple[tuple[str, str], ...], head: str
     return _table([head, "n", "p50", "p90", "p99", "max"], rows)
 
 
+def _quiet_lines(a: dict[str, Any], keys: tuple[tuple[str, str], ...]) -> list[str]:
+    hs = a.get("host_steal")
+    if not hs or not hs.get("windows"):
+        return []
+    out = ["", f"Host steal (CPU time the hypervisor gave to other tenants, `/proc/stat`) in the run's {hs['windows']} one-second windows: p50 {100 * hs['share_p50']:.1f} %, max {100 * hs['share_max']:.1f} %. The same measurements, only those in the {hs['quiet_windows']} windows with steal under {100 * hs['quiet_below']:g} % (an idle host):", ""]
+    if hs["quiet_windows"]:
+        out += _delay_table(hs["quiet"], keys, "what (windows with steal < 1 %)")
+    else:
+        out += ["(none: the host was busy for the whole run)"]
+    return out
+
+
 def transport_lines(s: dict[str, Any]) -> list[str]:
     a = s["added_delay"]
     rate = a.get("odom_rate_hz")
@@ -152,6 +164,7 @@ def transport_lines(s: dict[str, Any]) -> list[str]:
     )
     extra = (("odometry_plant_publish_lag_while_queried_ms", "the plant's publish lag while it answers a `status` query every 20 ms (after the commands)"),) if "odometry_plant_publish_lag_while_queried_ms" in a else ()
     out += _delay_table(a, keys + (("round_trip_added_ms", "round trip (command → acknowledging odometry, − 2d − sampling wait)"), ("status_query_rtt_ms", "reference: `status` query round trip (no injected delay)")) + extra, "what")
+    out += _quiet_lines(a, keys)
     a20 = s.get("added_delay_20hz")
     if a20:
         out += ["", f"The same at the old default, 20 Hz odometry ({a20['odometry_received']} odometry messages):", ""]

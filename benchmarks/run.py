@@ -110,7 +110,16 @@ def _targets(sections: dict[str, Any]) -> list[dict[str, Any]]:
     ad = tr.get("added_delay")
     if ad:
         lag, c1, o1 = ad["odometry_plant_publish_lag_ms"], ad["command_one_way_added_ms"], ad["odometry_one_way_added_ms"]
-        out.append({"what": "odometry publish lag after sampling, p99; transport over the injected delay, p99 one way (command / odometry)", "target": "≤ 0.5 ms; ≤ 1 ms (idle machine)", "measured": f"{lag.get('p99', float('nan')):.2f} ms; {c1.get('p99', float('nan')):.2f} / {o1.get('p99', float('nan')):.2f} ms", "met": None})
+        measured = f"all: {lag.get('p99', float('nan')):.2f} ms; {c1.get('p99', float('nan')):.2f} / {o1.get('p99', float('nan')):.2f} ms"
+        met = None
+        hs = ad.get("host_steal") or {}
+        if hs.get("windows"):
+            q = hs["quiet"]
+            ql, qc, qo = (float("nan") if q[k].get("p99") is None else q[k]["p99"] for k in ("odometry_plant_publish_lag_ms", "command_one_way_added_ms", "odometry_one_way_added_ms"))
+            measured += f". Idle host (the {hs['quiet_windows']} of {hs['windows']} 1-s windows with steal < {100 * hs['quiet_below']:g} %): {ql:.2f} ms; {qc:.2f} / {qo:.2f} ms"
+            if hs["quiet_windows"] >= 10:  # fewer idle seconds than that: too few commands (20 a second) for a p99
+                met = bool(ql <= 0.5 and qc <= 1.0 and qo <= 1.0)
+        out.append({"what": "odometry publish lag after sampling, p99; transport over the injected delay, p99 one way (command / odometry)", "target": "≤ 0.5 ms; ≤ 1 ms (idle machine)", "measured": measured, "met": met})
     fr = tr.get("odometry_freshness")
     if fr:
         a, b = fr["summary"]["1000Hz"], fr["summary"]["20Hz"]

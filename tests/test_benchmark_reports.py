@@ -50,3 +50,37 @@ def test_an_unreadable_report_is_kept_not_overwritten(tmp_path: Path) -> None:
     report = _bench(tmp_path, "decode")
     assert set(report["sections"]) == {"decode"}
     assert (tmp_path / "previous" / "report-unreadable.json").read_text() == "{ not json"
+
+
+def _common():
+    if str(REPO) not in sys.path:
+        sys.path.insert(0, str(REPO))
+    from benchmarks import common
+
+    return common
+
+
+def test_the_idle_host_subset_takes_exactly_the_times_inside_windows_with_little_steal() -> None:
+    common = _common()
+    windows = [(0.0, 1.0, 0.0), (1.0, 2.0, 0.2), (2.0, 3.0, 0.005), (3.5, 4.0, 0.0)]
+    times = [-0.1, 0.0, 0.5, 0.999, 1.0, 1.5, 2.0, 2.99, 3.0, 3.2, 3.5, 3.99, 4.0, 9.0]
+    got = common.quiet_mask(times, windows).tolist()
+    assert got == [False, True, True, True, False, False, True, True, False, False, True, True, False, False]
+    assert common.quiet_mask([], windows).tolist() == [] and common.quiet_mask([1.0], []).tolist() == [False]
+
+
+def test_steal_is_read_from_proc_stat_and_windowed() -> None:
+    common = _common()
+    if common.cpu_ticks() is None:
+        import pytest
+
+        pytest.skip("no /proc/stat here")
+    steal, total = common.cpu_ticks()
+    assert 0 <= steal <= total
+    with common.StealSampler(0.05) as s:
+        import time
+
+        time.sleep(0.3)
+    w = s.windows()
+    assert len(w) >= 2 and all(a < b and 0.0 <= share <= 1.0 for a, b, share in w)
+    assert all(w[i][1] == w[i + 1][0] for i in range(len(w) - 1))
