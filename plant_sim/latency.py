@@ -52,7 +52,7 @@ from typing import Any, Generic, Sequence, TypeVar
 import numpy as np
 
 from snpid.protocol.samples import Column, lerp, percentile_ranks
-from snpid.protocol.stats import PERCENTILES, distribution, percentile_key
+from snpid.protocol.stats import HISTOGRAM_SUB, LIVE_EXACT_MAX, PERCENTILES, distribution, percentile_key
 
 T = TypeVar("T")
 
@@ -300,9 +300,8 @@ class DeliveryQueue(Generic[T]):
         }
 
 
-# A live status summarises at most this many delays exactly (a sort of 16,384 values, ~1 ms);
-# beyond, the histogram's summary: 1 kHz odometry passes it after 16 s.
-LIVE_EXACT_MAX = 1 << 14
+# A live status summarises at most LIVE_EXACT_MAX delays exactly (protocol.stats: a sort of
+# 16,384 values, ~1 ms); beyond, the histogram's summary: 1 kHz odometry passes it after 16 s.
 
 
 def exact_delay_summary(delays: Any) -> dict[str, Any]:
@@ -345,7 +344,7 @@ class DelayHistogram:
     ``[2**E_MAX, inf)``.
     """
 
-    SUB = 512
+    SUB = HISTOGRAM_SUB  # protocol.stats: the resolution a status promises
     E_MIN, E_MAX = -20, 14
     OCTAVES = E_MAX - E_MIN
     BUCKETS = 2 + OCTAVES * SUB + 1

@@ -35,7 +35,7 @@ from snpid.protocol.keys import check_robot_id, id_text, parse_id
 from snpid.protocol.options import Option, OptionTable, choice, floats, integer, number, probability, text_of
 from snpid.protocol.outputs import output_file
 from snpid.protocol.robot import PRESETS, Geometry, geometry as geometry_preset
-from snpid.protocol.session import SESSION_OPTIONS, SessionConfig, endpoint
+from snpid.protocol.session import SESSION_OPTIONS, SessionConfig
 
 from .latency import JITTER_DISTS, LatencyModel, parse_duration, per_direction
 from .youbot import YoubotPlant

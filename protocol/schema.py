@@ -30,6 +30,7 @@ from importlib import resources
 from typing import Any
 
 from . import messages as msg
+from .stats import HISTOGRAM_SUB, LIVE_EXACT_MAX
 
 SCHEMA_FILE = "wire-schema.json"  # in the package snpid.protocol
 SCHEMA_ID = f"https://snpid.invalid/schema/wire-v{msg.SCHEMA_VERSION}.json"  # a name, not a place to fetch
@@ -114,8 +115,8 @@ def _delay_summary() -> dict[str, Any]:
     stats = {k: _NUM_OR_NULL for k in ("mean", "std", "min", "p50", "p90", "p99", "max")}
     out = _obj({"count": _INT, "n": _INT, **stats}, "applied delays, s (null when none)")
     # added within version 2 (a report map: additive), so not required: absent means exact, as every summary was before
-    out["properties"]["method"] = _d({"enum": ["exact", "histogram"]}, "how the summary was made: exact (every delay, sorted), or, in a live status past 16,384 delays, a fixed-resolution histogram's")
-    out["properties"]["resolution"] = _d(_NUM, "histogram only: the relative bound on every percentile's error (1/512)")
+    out["properties"]["method"] = _d({"enum": ["exact", "histogram"]}, f"how the summary was made: exact (every delay, sorted), or, in a live status past {LIVE_EXACT_MAX:,} delays, a fixed-resolution histogram's")
+    out["properties"]["resolution"] = _d(_NUM, f"histogram only: the relative bound on every percentile's error (1/{HISTOGRAM_SUB})")
     return out
 
 

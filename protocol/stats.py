@@ -23,6 +23,12 @@ import numpy as np
 
 from snpid.protocol.samples import Column, leaf_sum, linear_percentiles, pairwise_sum
 
+# What a delay summary's ``method`` and ``resolution`` mean on the wire (the plant's status, the
+# results' applied_delays): a live status is exact up to LIVE_EXACT_MAX delays, a histogram's
+# past them, each of whose percentiles is within a relative 1 / HISTOGRAM_SUB of the exact one.
+LIVE_EXACT_MAX = 1 << 14
+HISTOGRAM_SUB = 512
+
 PERCENTILES: tuple[float, ...] = (50.0, 90.0, 99.0)
 
 
