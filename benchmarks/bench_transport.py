@@ -48,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import STEAL_QUIET, StealSampler, dist, quiet_mask
+from benchmarks.common import STEAL_QUIET, StealSampler, cpu_ticks, dist, quiet_mask
 
 INJECTED = 0.020
 
@@ -394,7 +394,9 @@ def lockstep_against_bare(rounds: int, steps: int, log=print, workdir: Path | No
         order = ["bare", "lockstep", "hot"]
         random.shuffle(order)
         got: dict[str, Any] = {}
+        steal: dict[str, float | None] = {}  # the host's steal share while each was measured
         for what in order:
+            before = cpu_ticks()
             if what == "hot":  # the same work in a tight loop, for comparison
                 unit, hot = StepWork(steps), []
                 for _ in range(steps):
@@ -406,13 +408,15 @@ def lockstep_against_bare(rounds: int, steps: int, log=print, workdir: Path | No
                 got["bare"], got["work"] = bare_round_trips(steps, work, StepWork(steps))
             else:
                 got["lockstep"], got["calls"], got["status"] = lockstep_step_intervals(steps, work)
+            after = cpu_ticks()
+            steal[what] = (after[0] - before[0]) / (after[1] - before[1]) if before and after and after[1] > before[1] else None
         bare, lock = float(np.median(got["bare"])), float(np.median(got["lockstep"]))
         w, call = float(np.median(got["work"])), float(np.median(got["calls"]))
         per_round.append({
             "bare_rtt_p50_us": bare * 1e6, "bare_rtt_p90_us": float(np.percentile(got["bare"], 90)) * 1e6,
             "lockstep_interval_p50_us": lock * 1e6, "lockstep_interval_p90_us": float(np.percentile(got["lockstep"], 90)) * 1e6,
             "step_work_p50_us": w * 1e6, "step_work_tight_loop_p50_us": float(np.median(got["hot"])) * 1e6, "step_call_p50_us": call * 1e6, "controller_between_calls_us": (lock - call) * 1e6,
-            "overhead_us": (lock - bare - w) * 1e6, "ratio": bare / lock, "floor_ratio": bare / (bare + w), "status": got["status"],
+            "overhead_us": (lock - bare - w) * 1e6, "ratio": bare / lock, "floor_ratio": bare / (bare + w), "status": got["status"], "steal": steal,
         })
         log(f"  lockstep vs bare round {r + 1}/{rounds}: bare {bare * 1e6:.0f} us, work {w * 1e6:.0f} us, step {lock * 1e6:.0f} us, ratio {bare / lock:.2f} (floor {bare / (bare + w):.2f})")
     med = lambda k: float(np.median([p[k] for p in per_round]))  # noqa: E731
@@ -433,6 +437,8 @@ def lockstep_against_bare(rounds: int, steps: int, log=print, workdir: Path | No
         "ratio_min": min(p["ratio"] for p in per_round),
         "ratio_max": max(p["ratio"] for p in per_round),
         "per_round": per_round,
+        # the rounds in which the host took < STEAL_QUIET while both the bare round trips and the lockstep ran
+        "quiet_rounds": [i for i, p in enumerate(per_round) if all(p["steal"].get(k) is not None and p["steal"][k] < STEAL_QUIET for k in ("bare", "lockstep"))],
     }
 
 

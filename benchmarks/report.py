@@ -205,6 +205,12 @@ def transport_lines(s: dict[str, Any]) -> list[str]:
                 f"A step is the round trip R, its work W and what the two shells and Zenoh add, O = L − R − W (here {lb['overhead_us']:.0f} µs): even with O = 0 a step doing this work reaches R / (R + W) = {lb['floor_ratio']:.2f} of the bound. "
                 f"75 % needs W + O ≤ R / 3 ({lb['bare_rtt_p50_us'] / 3:.0f} µs here). The same work in a tight loop costs {lb.get('step_work_tight_loop_p50_us', math.nan):.0f} µs; between round trips it takes {lb['step_work_p50_us'] / lb.get('step_work_tight_loop_p50_us', math.nan):.1f}× that (cold caches shared with Zenoh's threads and the other process, we believe; not measured further).",
             ]
+        if "quiet_rounds" in lb:
+            q = lb["quiet_rounds"]
+            rows = [f"round {i + 1}: bare {100 * (p['steal'].get('bare') or 0):.1f} %, lockstep {100 * (p['steal'].get('lockstep') or 0):.1f} %, ratio {p['ratio']:.2f}" for i, p in enumerate(lb["per_round"])]
+            ratios = ", ".join(f"{lb['per_round'][i]['ratio']:.2f}" for i in q)
+            floors = ", ".join(f"{lb['per_round'][i]['floor_ratio']:.2f}" for i in q)
+            out += ["", f"The host's steal while each was measured, per round: {'; '.join(rows)}. " + (f"In the {len(q)} round(s) with steal < 1 % during both, the ratio was {ratios} (floor {floors})." if q else "No round had steal < 1 % during both.")]
         out += ["", f"A `getBasePosition`-style query per real-time tick instead of the 1 kHz stream would cost one such round trip per tick before the command could go out (p50 {lb['bare_rtt_p50_us']:.0f} µs here, more under load) and, with an injected odometry delay d, d more: at d ≥ one period the tick could not wait for it, so its data would be a period old again. The stream costs CPU instead (above) and keeps the command on its deadline."]
     sc = s.get("spin_and_callbacks")
     if sc:
