@@ -48,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import STEAL_QUIET, StealSampler, cpu_ticks, dist, quiet_mask
+from benchmarks.common import STEAL_QUIET, StealSampler, cpu_ticks, dist, quiet_mask, steal_share
 
 INJECTED = 0.020
 
@@ -408,8 +408,7 @@ def lockstep_against_bare(rounds: int, steps: int, log=print, workdir: Path | No
                 got["bare"], got["work"] = bare_round_trips(steps, work, StepWork(steps))
             else:
                 got["lockstep"], got["calls"], got["status"] = lockstep_step_intervals(steps, work)
-            after = cpu_ticks()
-            steal[what] = (after[0] - before[0]) / (after[1] - before[1]) if before and after and after[1] > before[1] else None
+            steal[what] = steal_share(before, cpu_ticks())
         bare, lock = float(np.median(got["bare"])), float(np.median(got["lockstep"]))
         w, call = float(np.median(got["work"])), float(np.median(got["calls"]))
         per_round.append({

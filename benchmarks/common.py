@@ -159,6 +159,13 @@ def cpu_ticks() -> tuple[int, int] | None:
     return ticks[7], sum(ticks)
 
 
+def steal_share(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """The share of CPU time the host took between two :func:`cpu_ticks` readings (None without both or with no time between)."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return (after[0] - before[0]) / (after[1] - before[1])
+
+
 class StealSampler:
     """``cpu_ticks`` every ``every`` seconds on a thread, with the monotonic time of each reading.
 
@@ -193,7 +200,7 @@ class StealSampler:
 
     def windows(self) -> list[tuple[float, float, float]]:
         r = self.readings
-        return [(a[0], b[0], (b[1] - a[1]) / (b[2] - a[2]) if b[2] > a[2] else 0.0) for a, b in zip(r, r[1:])]
+        return [(a[0], b[0], steal_share(a[1:], b[1:]) or 0.0) for a, b in zip(r, r[1:])]
 
 
 def quiet_mask(times: Sequence[float], windows: Sequence[tuple[float, float, float]], quiet: float = STEAL_QUIET) -> np.ndarray:

@@ -317,13 +317,20 @@ def flood_lines(s: dict[str, Any]) -> list[str]:
     return out
 
 
+def carried_run(section: dict[str, Any], started: Any) -> dict[str, Any] | None:
+    """The run that measured ``section`` when it is not the run that ``started`` then (a section
+    a partial run carried over from the report it replaced); None for this run's own."""
+    run = section.get("run")
+    return run if isinstance(run, dict) and run.get("started") != started else None
+
+
 def render(report: dict[str, Any]) -> str:
     lines = [f"# snpid benchmarks ({'quick' if report.get('quick') else 'full'} run, {report.get('started')})", "", f"Command: `{report.get('command')}`", ""]
     lines += ["## Machine", ""] + machine_lines(report["machine"]) + [""]
     if report.get("targets"):
         lines += ["## Targets", ""] + targets_lines(report["targets"]) + [""]
     sections = report.get("sections", {})
-    earlier = {k: v["run"] for k, v in sections.items() if isinstance(v.get("run"), dict) and v["run"].get("started") != report.get("started")}
+    earlier = {k: r for k, v in sections.items() if (r := carried_run(v, report.get("started"))) is not None}
     if earlier:
         lines += ["Sections carried over from earlier runs (this run did not measure them; each says which run did): " + ", ".join(f"`{k}` ({r.get('started')})" for k, r in earlier.items()), ""]
 

@@ -44,7 +44,7 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.common import machine  # noqa: E402
-from benchmarks.report import render  # noqa: E402
+from benchmarks.report import carried_run, render  # noqa: E402
 
 SECTIONS = ("step", "sim", "decode", "whatif", "transport", "recording", "long", "flood")
 DEFAULT_OUT = Path(__file__).resolve().parent / "results"
@@ -135,6 +135,12 @@ def _targets(sections: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
+def run_of(report: dict[str, Any]) -> dict[str, Any]:
+    """Which run a report's sections come from, as each section keeps it (``run``)."""
+    m = report.get("machine") or {}
+    return {"started": report.get("started"), "command": report.get("command"), "quick": report.get("quick"), "cpu": f"{m.get('cpu_model')}, nproc {m.get('nproc')}", "loadavg_start": m.get("loadavg_start")}
+
+
 def keep_previous(out_dir: Path, log: Any = print) -> dict[str, Any] | None:
     """Copy an existing ``report.json``/``report.md`` in ``out_dir`` to ``previous/`` (named by
     the run that wrote them) before this run writes over them, and return the old report (None
@@ -161,8 +167,7 @@ def keep_previous(out_dir: Path, log: Any = print) -> dict[str, Any] | None:
     log(f"the previous report is kept in {keep}/{base}.json")
     if not isinstance(report, dict):
         return None
-    m = report.get("machine") or {}
-    header = {"started": report.get("started"), "command": report.get("command"), "quick": report.get("quick"), "cpu": f"{m.get('cpu_model')}, nproc {m.get('nproc')}", "loadavg_start": m.get("loadavg_start")}
+    header = run_of(report)
     for sec in report.get("sections", {}).values():
         if isinstance(sec, dict):
             sec.setdefault("run", header)
@@ -190,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     started = _dt.datetime.now().astimezone().isoformat(timespec="seconds")
     cmd = "python -m benchmarks" + (" --quick" if ns.quick else "") + ("" if ns.out == DEFAULT_OUT else f" --out {ns.out}") + ("" if only == list(SECTIONS) else f" --only {','.join(only)}")
     report: dict[str, Any] = {"schema": "snpid.benchmarks/1", "started": started, "quick": ns.quick, "command": cmd, "machine": machine(), "sections": {}}
-    run_of_this = {"started": started, "command": cmd, "quick": ns.quick, "cpu": f"{report['machine'].get('cpu_model')}, nproc {report['machine'].get('nproc')}", "loadavg_start": report["machine"].get("loadavg_start")}
+    run_of_this = run_of(report)
     previous = keep_previous(out_dir, log)
     carried = {name: sec for name, sec in (previous or {}).get("sections", {}).items() if name in SECTIONS and name not in only}
     for name in SECTIONS:  # a partial run keeps the other sections, each labelled with the run that measured it
@@ -202,10 +207,10 @@ def main(argv: list[str] | None = None) -> int:
         report["machine"]["loadavg_end"] = os.getloadavg()
         report["targets"] = []
         for name, sec in report["sections"].items():  # each target from one section, labelled if carried over
-            run = sec.get("run") or {}
+            run = carried_run(sec, started)
             for t in _targets({name: sec}):
-                if run.get("started") not in (None, started):
-                    t["measured"] += f" (carried over: {run['started']})"
+                if run is not None:
+                    t["measured"] += f" (carried over: {run.get('started') or 'an earlier run'})"
                 report["targets"].append(t)
         report["wall_s"] = time.monotonic() - t_all
         clean = _clean(report)

@@ -84,3 +84,5 @@ def test_steal_is_read_from_proc_stat_and_windowed() -> None:
     w = s.windows()
     assert len(w) >= 2 and all(a < b and 0.0 <= share <= 1.0 for a, b, share in w)
     assert all(w[i][1] == w[i + 1][0] for i in range(len(w) - 1))
+    assert common.steal_share((10, 1000), (15, 1200)) == 5 / 200
+    assert common.steal_share(None, (15, 1200)) is None and common.steal_share((10, 1000), (10, 1000)) is None
